@@ -1,0 +1,91 @@
+use thiserror::Error;
+
+/// Everything that can go wrong in the kinematic model.
+///
+/// Each variant carries the numbers needed to diagnose the failure without a debugger.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ModelError {
+    /// A pose that chain `chain` cannot reach: the discriminant `I^2 + J^2 - K^2` of eq. 15 is negative.
+    #[error("pose unreachable by chain {chain}: discriminant {discriminant:.6e} < 0")]
+    Unreachable {
+        /// Chain index 0..3.
+        chain: usize,
+        /// The discriminant of eq. 15 (mm^4); negative means the forearm cannot close the loop.
+        discriminant: f64,
+    },
+    /// Newton's method (eq. 18) did not reach the tolerance.
+    #[error(
+        "forward kinematics did not converge after {iterations} iterations (closure residual {residual:.3e} mm)"
+    )]
+    NotConverged {
+        /// Newton iterations performed.
+        iterations: usize,
+        /// Largest closure residual, expressed as a length error (mm).
+        residual: f64,
+    },
+    /// The closure Jacobian df/dx is singular: a parallel singularity.
+    #[error(
+        "singular closure Jacobian after {iterations} iterations (closure residual {residual:.3e} mm, pivot {pivot:.3e})"
+    )]
+    SingularJacobian {
+        /// Newton iterations performed.
+        iterations: usize,
+        /// Largest closure residual, expressed as a length error (mm).
+        residual: f64,
+        /// The smallest pivot met in the elimination.
+        pivot: f64,
+    },
+    /// The continuation path from the home pose could not be followed.
+    #[error(
+        "continuation from the home pose failed at fraction {fraction:.6} of the joint path ({cause})"
+    )]
+    ContinuationFailed {
+        /// How far along the straight joint path from home to the target the tracking got, 0..1.
+        fraction: f64,
+        /// The failure met at the smallest allowed step.
+        cause: Box<ModelError>,
+    },
+    /// A failure inside a batch call, with the index of the element that failed.
+    #[error("element {index}: {source}")]
+    Batch {
+        /// 0-based index in the batch.
+        index: usize,
+        /// The failure.
+        source: Box<ModelError>,
+    },
+    /// A geometry value that is not acceptable.
+    #[error("invalid geometry parameter `{name}` = {value}: {reason}")]
+    InvalidParameter {
+        /// The parameter name, such as `forearm2` or `h`.
+        name: String,
+        /// The offending value, in file units (mm or deg).
+        value: f64,
+        /// Why it was refused.
+        reason: &'static str,
+    },
+    /// A geometry file with other than four `[[chain]]` tables.
+    #[error("a Par4 geometry has exactly 4 [[chain]] tables, found {found}")]
+    ChainCount {
+        /// How many were found.
+        found: usize,
+    },
+    /// A flat parameter vector of the wrong length.
+    #[error("a geometry vector has {expected} entries, got {found}")]
+    VectorLength {
+        /// Always 29.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// A geometry file that is not valid TOML or does not follow the schema.
+    #[error("{0}")]
+    Toml(String),
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's message.
+        message: String,
+    },
+}

@@ -1,0 +1,645 @@
+//! The closure equations of the four chains, and everything built on them: IKM, FKM and the
+//! closure derivatives. The maths of one chain is written once, in [`ChainConstants`].
+
+use nalgebra::{Matrix4, SMatrix, Vector4};
+
+use crate::{Geometry, Joints, ModelError, PARAMETER_COUNT, PARAMETERS_PER_CHAIN, Pose};
+
+/// The Jacobian of the closure residuals with respect to the 29 parameters (4 x 29).
+pub type GeometryJacobian = SMatrix<f64, 4, PARAMETER_COUNT>;
+
+/// Constants of one chain that do not change with pose or joints: hoisted out of every loop.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChainConstants {
+    pub(crate) p: [f64; 3],
+    pub(crate) cos_alpha: f64,
+    pub(crate) sin_alpha: f64,
+    pub(crate) q_offset: f64,
+    pub(crate) arm: f64,
+    pub(crate) forearm: f64,
+    /// l^2 - L^2, the constant part of K_i.
+    pub(crate) arm_sq_minus_forearm_sq: f64,
+    /// Whether B'_i is offset by h from B'_0 (chains 2 and 3).
+    pub(crate) on_far_side: bool,
+}
+
+/// The state of one chain at a given pose and joint reading.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChainState {
+    /// e = A_i - B'_i (mm).
+    pub(crate) e: [f64; 3],
+    /// w = (A_i - P_i) / l_i: the unit vector along the arm.
+    pub(crate) arm_direction: [f64; 3],
+    /// dA_i / dphi_i: the arm tip velocity per radian.
+    pub(crate) tip_velocity: [f64; 3],
+    pub(crate) cos_phi: f64,
+}
+
+#[inline(always)]
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+impl ChainConstants {
+    pub(crate) fn new(geometry: &Geometry, chain: usize) -> Self {
+        let c = &geometry.chains[chain];
+        let (sin_alpha, cos_alpha) = c.alpha.sin_cos();
+        Self {
+            p: [c.xp, c.yp, c.zp],
+            cos_alpha,
+            sin_alpha,
+            q_offset: c.q_offset,
+            arm: c.arm,
+            forearm: c.forearm,
+            arm_sq_minus_forearm_sq: c.arm * c.arm - c.forearm * c.forearm,
+            on_far_side: chain >= 2,
+        }
+    }
+
+    /// The arm tip A_i (eq. 8) for the geometric arm angle phi = q + q_offset.
+    #[inline(always)]
+    pub(crate) fn arm_tip(&self, sin_phi: f64, cos_phi: f64) -> [f64; 3] {
+        [
+            self.p[0] + self.arm * cos_phi * self.cos_alpha,
+            self.p[1] + self.arm * cos_phi * self.sin_alpha,
+            self.p[2] - self.arm * sin_phi,
+        ]
+    }
+
+    /// The closure state for a plate point `b` = B'_i and arm angle phi.
+    #[inline(always)]
+    pub(crate) fn state(&self, b: [f64; 3], sin_phi: f64, cos_phi: f64) -> ChainState {
+        let a = self.arm_tip(sin_phi, cos_phi);
+        let arm_direction = [cos_phi * self.cos_alpha, cos_phi * self.sin_alpha, -sin_phi];
+        let tip_velocity = [
+            -self.arm * sin_phi * self.cos_alpha,
+            -self.arm * sin_phi * self.sin_alpha,
+            -self.arm * cos_phi,
+        ];
+        ChainState {
+            e: [a[0] - b[0], a[1] - b[1], a[2] - b[2]],
+            arm_direction,
+            tip_velocity,
+            cos_phi,
+        }
+    }
+
+    /// The coefficients (I, J, K) of eq. 10, `I sin(phi) + J cos(phi) + K = 0`, for the plate
+    /// point `b`. Derived from |A_i - B'_i|^2 = L_i^2 with d = B'_i - P_i:
+    /// `I = 2 l d_z`, `J = -2 l (d . u_i)`, `K = l^2 - L^2 + |d|^2`.
+    #[inline(always)]
+    pub(crate) fn ijk(&self, b: [f64; 3]) -> (f64, f64, f64) {
+        let d = [b[0] - self.p[0], b[1] - self.p[1], b[2] - self.p[2]];
+        let du = d[0] * self.cos_alpha + d[1] * self.sin_alpha;
+        let two_l = 2.0 * self.arm;
+        (
+            two_l * d[2],
+            -two_l * du,
+            self.arm_sq_minus_forearm_sq + dot(d, d),
+        )
+    }
+
+    /// The joint reading that closes this chain for the plate point `b` (eq. 16-17), on the
+    /// branch par4 uses: `tan(phi/2) = (J + K) / (sqrt(Delta) - I)`, which is the paper's
+    /// `(-I - sqrt(Delta)) / (K - J)` written without its cancellation.
+    pub(crate) fn joint(&self, chain: usize, b: [f64; 3]) -> Result<f64, ModelError> {
+        let (i, j, k) = self.ijk(b);
+        let discriminant = i * i + j * j - k * k;
+        if !(discriminant >= 0.0) {
+            return Err(ModelError::Unreachable {
+                chain,
+                discriminant,
+            });
+        }
+        let root = discriminant.sqrt();
+        // Both quotients are tan(phi/2); take the one with the larger denominator.
+        let (num, den) = if (root - i).abs() >= (k - j).abs() {
+            (j + k, root - i)
+        } else {
+            (-i - root, k - j)
+        };
+        let phi = wrap_angle(2.0 * num.atan2(den));
+        Ok(phi - self.q_offset)
+    }
+
+    /// B'_i for a pose, given sin and cos of theta.
+    #[inline(always)]
+    pub(crate) fn plate_point(
+        &self,
+        pose: &Pose,
+        h: f64,
+        sin_theta: f64,
+        cos_theta: f64,
+    ) -> [f64; 3] {
+        if self.on_far_side {
+            [pose.x - h * sin_theta, pose.y + h * cos_theta, pose.z]
+        } else {
+            [pose.x, pose.y, pose.z]
+        }
+    }
+}
+
+impl ChainState {
+    /// f_i = |A_i - B'_i|^2 - L_i^2 (mm^2).
+    #[inline(always)]
+    pub(crate) fn residual(&self, forearm: f64) -> f64 {
+        dot(self.e, self.e) - forearm * forearm
+    }
+
+    /// df_i/dphi_i = 2 e . dA/dphi.
+    #[inline(always)]
+    pub(crate) fn d_phi(&self) -> f64 {
+        2.0 * dot(self.e, self.tip_velocity)
+    }
+}
+
+/// Wraps an angle to (-pi, pi].
+pub(crate) fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    if a > PI {
+        a - TAU
+    } else if a <= -PI {
+        a + TAU
+    } else {
+        a
+    }
+}
+
+/// Options of the Newton forward kinematics (eq. 18).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FkmOptions {
+    /// Converged when the last Newton step moved B'0 by less than this and h * dtheta is also
+    /// below it (mm). The step bounds the error, since convergence is quadratic.
+    pub tolerance: f64,
+    /// Iteration limit.
+    pub max_iterations: usize,
+}
+
+impl Default for FkmOptions {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-10,
+            max_iterations: 30,
+        }
+    }
+}
+
+/// The kinematic model of one geometry, with everything that does not depend on the pose
+/// precomputed. Cheap to build: identification builds one per iterate.
+#[derive(Debug, Clone, Copy)]
+pub struct Kinematics {
+    geometry: Geometry,
+    pub(crate) chains: [ChainConstants; 4],
+}
+
+impl Geometry {
+    /// The precomputed kinematic model of this geometry.
+    pub fn kinematics(&self) -> Kinematics {
+        Kinematics::new(self)
+    }
+
+    /// The home pose used as the start of the cold forward kinematics.
+    ///
+    /// B'0 sits below the barycentre of the motors, offset by -h/2 in y so that the plate is
+    /// centred, at a depth of 6/7 of the mean arm length below them, with theta = 0. For the
+    /// nominal Par4 this is (0, -50, -300, 0), the home pose of the reference conventions.
+    pub fn home_pose(&self) -> Pose {
+        let n = self.chains.len() as f64;
+        let mean = |f: fn(&crate::ChainGeometry) -> f64| self.chains.iter().map(f).sum::<f64>() / n;
+        Pose::new(
+            mean(|c| c.xp),
+            mean(|c| c.yp) - 0.5 * self.h,
+            mean(|c| c.zp) - 6.0 / 7.0 * mean(|c| c.arm),
+            0.0,
+        )
+    }
+}
+
+impl Kinematics {
+    /// Precomputes the model of `geometry`.
+    pub fn new(geometry: &Geometry) -> Self {
+        Self {
+            geometry: *geometry,
+            chains: std::array::from_fn(|i| ChainConstants::new(geometry, i)),
+        }
+    }
+
+    /// The geometry this model was built from.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Closed-form inverse kinematics (eq. 10-17): the joint readings that put B'0 at `pose`.
+    pub fn ikm(&self, pose: &Pose) -> Result<Joints, ModelError> {
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let mut q = [0.0; 4];
+        for (i, chain) in self.chains.iter().enumerate() {
+            q[i] = chain.joint(i, chain.plate_point(pose, self.geometry.h, sin_t, cos_t))?;
+        }
+        Ok(Joints(q))
+    }
+
+    /// The states of the four chains.
+    #[inline(always)]
+    fn states(&self, pose: &Pose, joints: &Joints) -> [ChainState; 4] {
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        std::array::from_fn(|i| {
+            let c = &self.chains[i];
+            let (sin_phi, cos_phi) = (joints.0[i] + c.q_offset).sin_cos();
+            c.state(
+                c.plate_point(pose, self.geometry.h, sin_t, cos_t),
+                sin_phi,
+                cos_phi,
+            )
+        })
+    }
+
+    /// The closure residuals f_i = |A_i - B'_i|^2 - L_i^2 (mm^2); zero when the loops close.
+    pub fn closure_residuals(&self, pose: &Pose, joints: &Joints) -> [f64; 4] {
+        let s = self.states(pose, joints);
+        std::array::from_fn(|i| s[i].residual(self.chains[i].forearm))
+    }
+
+    /// The closure errors as lengths, |A_i - B'_i| - L_i (mm).
+    pub fn closure_errors_mm(&self, pose: &Pose, joints: &Joints) -> [f64; 4] {
+        let s = self.states(pose, joints);
+        std::array::from_fn(|i| dot(s[i].e, s[i].e).sqrt() - self.chains[i].forearm)
+    }
+
+    /// df/dx: the 4 x 4 derivative of the closure residuals with respect to (X, Y, Z, theta).
+    pub fn closure_jacobian_pose(&self, pose: &Pose, joints: &Joints) -> Matrix4<f64> {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t)
+    }
+
+    /// df/dq: the closure derivative with respect to the joints, which is diagonal; this is its
+    /// diagonal, df_i/dq_i (mm^2/rad).
+    pub fn closure_jacobian_joints(&self, pose: &Pose, joints: &Joints) -> [f64; 4] {
+        let s = self.states(pose, joints);
+        std::array::from_fn(|i| s[i].d_phi())
+    }
+
+    /// df/dK: the 4 x 29 derivative of the closure residuals with respect to all parameters.
+    pub fn closure_jacobian_geometry(&self, pose: &Pose, joints: &Joints) -> GeometryJacobian {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let mut jac = GeometryJacobian::zeros();
+        for i in 0..4 {
+            let block = geometry_row_block(&self.chains[i], &s[i]);
+            for (j, v) in block.into_iter().enumerate() {
+                jac[(i, i * PARAMETERS_PER_CHAIN + j)] = v;
+            }
+            jac[(i, PARAMETER_COUNT - 1)] = h_derivative(&self.chains[i], &s[i], sin_t, cos_t);
+        }
+        jac
+    }
+
+    /// dx/dq = -(df/dx)^-1 df/dq: the kinematic Jacobian of the pose with respect to the joints.
+    pub fn kinematic_jacobian(
+        &self,
+        pose: &Pose,
+        joints: &Joints,
+    ) -> Result<Matrix4<f64>, ModelError> {
+        let inv = self.inverse_pose_jacobian(pose, joints)?;
+        let dq = self.closure_jacobian_joints(pose, joints);
+        Ok(-inv * Matrix4::from_diagonal(&Vector4::from(dq)))
+    }
+
+    /// dx/dK = -(df/dx)^-1 df/dK: how the pose reached at fixed joints moves with each of the 29
+    /// parameters. Identification builds its Jacobian on this.
+    pub fn pose_sensitivity(
+        &self,
+        pose: &Pose,
+        joints: &Joints,
+    ) -> Result<GeometryJacobian, ModelError> {
+        let mut out = [[0.0; PARAMETER_COUNT]; 4];
+        self.pose_sensitivity_into(pose, joints, &mut out)?;
+        Ok(GeometryJacobian::from_fn(|r, c| out[r][c]))
+    }
+
+    /// [`Self::pose_sensitivity`] into a caller-owned row-major array, without allocating.
+    ///
+    /// df/dK is block-sparse (row i touches only chain i and h), so each column of dx/dK is a
+    /// column of (df/dx)^-1 times one scalar.
+    pub fn pose_sensitivity_into(
+        &self,
+        pose: &Pose,
+        joints: &Joints,
+        out: &mut [[f64; PARAMETER_COUNT]; 4],
+    ) -> Result<(), ModelError> {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let dfdx = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
+        let inv = invert4(&dfdx).ok_or_else(|| ModelError::SingularJacobian {
+            iterations: 0,
+            residual: max_closure_error_mm(&self.chains, &s),
+            pivot: 0.0,
+        })?;
+        let mut d_h = [0.0; 4];
+        for i in 0..4 {
+            let block = geometry_row_block(&self.chains[i], &s[i]);
+            for (j, g) in block.into_iter().enumerate() {
+                let col = i * PARAMETERS_PER_CHAIN + j;
+                for r in 0..4 {
+                    out[r][col] = -inv[(r, i)] * g;
+                }
+            }
+            d_h[i] = h_derivative(&self.chains[i], &s[i], sin_t, cos_t);
+        }
+        for r in 0..4 {
+            out[r][PARAMETER_COUNT - 1] = -(0..4).map(|i| inv[(r, i)] * d_h[i]).sum::<f64>();
+        }
+        Ok(())
+    }
+
+    fn inverse_pose_jacobian(
+        &self,
+        pose: &Pose,
+        joints: &Joints,
+    ) -> Result<Matrix4<f64>, ModelError> {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let dfdx = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
+        invert4(&dfdx).ok_or_else(|| ModelError::SingularJacobian {
+            iterations: 0,
+            residual: max_closure_error_mm(&self.chains, &s),
+            pivot: 0.0,
+        })
+    }
+
+    /// Forward kinematics by Newton's method (eq. 18) from a guess: the warm start used inside
+    /// identification, which stays in the assembly mode of the guess when the guess is close.
+    pub fn fkm(&self, joints: &Joints, guess: &Pose) -> Result<Pose, ModelError> {
+        self.fkm_with(joints, guess, &FkmOptions::default())
+            .map(|(pose, _)| pose)
+    }
+
+    /// [`Self::fkm`] with explicit options; also returns the number of iterations.
+    pub fn fkm_with(
+        &self,
+        joints: &Joints,
+        guess: &Pose,
+        options: &FkmOptions,
+    ) -> Result<(Pose, usize), ModelError> {
+        let h = self.geometry.h;
+        // The arm tips do not move while the plate is searched for: compute them once.
+        let tips: [[f64; 3]; 4] = std::array::from_fn(|i| {
+            let c = &self.chains[i];
+            let (s, co) = (joints.0[i] + c.q_offset).sin_cos();
+            c.arm_tip(s, co)
+        });
+        let forearm_sq: [f64; 4] =
+            std::array::from_fn(|i| self.chains[i].forearm * self.chains[i].forearm);
+        let mut x = [guess.x, guess.y, guess.z, guess.theta];
+        let mut residual = f64::INFINITY;
+        for iteration in 1..=options.max_iterations {
+            let (sin_t, cos_t) = x[3].sin_cos();
+            let far = [x[0] - h * sin_t, x[1] + h * cos_t, x[2]];
+            let near = [x[0], x[1], x[2]];
+            let mut jac = [[0.0; 4]; 4];
+            let mut rhs = [0.0; 4];
+            residual = 0.0_f64;
+            for i in 0..4 {
+                let b = if i >= 2 { far } else { near };
+                let e = [tips[i][0] - b[0], tips[i][1] - b[1], tips[i][2] - b[2]];
+                let f = dot(e, e) - forearm_sq[i];
+                residual = residual.max(f.abs() / (2.0 * self.chains[i].forearm));
+                rhs[i] = -f;
+                jac[i] = [
+                    -2.0 * e[0],
+                    -2.0 * e[1],
+                    -2.0 * e[2],
+                    if i >= 2 {
+                        2.0 * h * (e[0] * cos_t + e[1] * sin_t)
+                    } else {
+                        0.0
+                    },
+                ];
+            }
+            if !residual.is_finite() {
+                return Err(ModelError::NotConverged {
+                    iterations: iteration,
+                    residual,
+                });
+            }
+            let step = match solve4(jac, rhs) {
+                Ok(step) => step,
+                Err(pivot) => {
+                    return Err(ModelError::SingularJacobian {
+                        iterations: iteration,
+                        residual,
+                        pivot,
+                    });
+                }
+            };
+            for k in 0..4 {
+                x[k] += step[k];
+            }
+            let moved = (step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+                .sqrt()
+                .max((h * step[3]).abs());
+            if moved <= options.tolerance {
+                return Ok((Pose::from_array(x), iteration));
+            }
+            if !moved.is_finite() || moved > 1e6 {
+                break;
+            }
+        }
+        Err(ModelError::NotConverged {
+            iterations: options.max_iterations,
+            residual,
+        })
+    }
+
+    /// Forward kinematics from no guess: follows the assembly mode of the home pose by
+    /// continuation along the straight joint path from the home joints to `joints`.
+    ///
+    /// Each continuation step predicts with dx/dq, corrects with Newton, and is refused (then
+    /// halved) when Newton fails, when the correction is large compared with the predicted
+    /// motion, or when det(df/dx) changes sign: all signs of a jump to another assembly mode.
+    pub fn fkm_cold(&self, joints: &Joints) -> Result<Pose, ModelError> {
+        self.fkm_cold_from(joints, &self.geometry.home_pose())
+    }
+
+    /// [`Self::fkm_cold`] from an explicit home pose, whose assembly mode is followed.
+    pub fn fkm_cold_from(&self, joints: &Joints, home: &Pose) -> Result<Pose, ModelError> {
+        let start_joints = self.ikm(home)?;
+        let options = FkmOptions {
+            tolerance: 1e-10,
+            max_iterations: 12,
+        };
+        let corrector = FkmOptions {
+            tolerance: 1e-7,
+            max_iterations: 8,
+        };
+        let mut pose = *home;
+        let mut q = start_joints;
+        let mut det_sign = self.closure_jacobian_pose(&pose, &q).determinant().signum();
+        let mut fraction = 0.0_f64;
+        let mut step = 0.25_f64;
+        let target = joints.0;
+        while fraction < 1.0 {
+            let next = (fraction + step).min(1.0);
+            let q_next = Joints(std::array::from_fn(|i| {
+                start_joints.0[i] + next * (target[i] - start_joints.0[i])
+            }));
+            let accepted = (|| {
+                let dxdq = self.kinematic_jacobian(&pose, &q)?;
+                let dq = Vector4::from(std::array::from_fn(|i| q_next.0[i] - q.0[i]));
+                let predicted_motion = dxdq * dq;
+                let predicted = Pose::from_array(std::array::from_fn(|i| {
+                    pose.to_array()[i] + predicted_motion[i]
+                }));
+                let (corrected, _) = self.fkm_with(&q_next, &predicted, &corrector)?;
+                let h = self.geometry.h;
+                let norm = |v: [f64; 4]| {
+                    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt()
+                };
+                let correction = norm(std::array::from_fn(|i| {
+                    corrected.to_array()[i] - predicted.to_array()[i]
+                }));
+                let motion = norm(predicted_motion.into());
+                let sign = self
+                    .closure_jacobian_pose(&corrected, &q_next)
+                    .determinant()
+                    .signum();
+                if correction > 0.3 * motion + 1e-6 || sign != det_sign {
+                    return Err(ModelError::NotConverged {
+                        iterations: 0,
+                        residual: correction,
+                    });
+                }
+                Ok((corrected, sign))
+            })();
+            match accepted {
+                Ok((corrected, sign)) => {
+                    pose = corrected;
+                    q = q_next;
+                    det_sign = sign;
+                    fraction = next;
+                    step = (step * 2.0).min(0.5);
+                }
+                Err(e) => {
+                    step *= 0.5;
+                    if step < 1e-5 {
+                        return Err(ModelError::ContinuationFailed {
+                            fraction,
+                            cause: Box::new(e),
+                        });
+                    }
+                }
+            }
+        }
+        let (pose, _) = self.fkm_with(joints, &pose, &options)?;
+        Ok(pose)
+    }
+}
+
+/// The closure derivatives of chain i with respect to its own 7 parameters, in vector order
+/// (xp, yp, zp, alpha, q_offset, arm, forearm).
+#[inline(always)]
+fn geometry_row_block(c: &ChainConstants, s: &ChainState) -> [f64; PARAMETERS_PER_CHAIN] {
+    let e = s.e;
+    let d_alpha = 2.0 * c.arm * s.cos_phi * (-e[0] * c.sin_alpha + e[1] * c.cos_alpha);
+    [
+        2.0 * e[0],
+        2.0 * e[1],
+        2.0 * e[2],
+        d_alpha,
+        s.d_phi(),
+        2.0 * dot(e, s.arm_direction),
+        -2.0 * c.forearm,
+    ]
+}
+
+/// df_i/dh: only chains 2 and 3 see h, through B'_i = B'_0 + h (-sin theta, cos theta, 0).
+#[inline(always)]
+fn h_derivative(c: &ChainConstants, s: &ChainState, sin_t: f64, cos_t: f64) -> f64 {
+    if c.on_far_side {
+        2.0 * (s.e[0] * sin_t - s.e[1] * cos_t)
+    } else {
+        0.0
+    }
+}
+
+#[inline(always)]
+fn pose_jacobian_rows(
+    chains: &[ChainConstants; 4],
+    h: f64,
+    s: &[ChainState; 4],
+    sin_t: f64,
+    cos_t: f64,
+) -> Matrix4<f64> {
+    let mut m = Matrix4::zeros();
+    for i in 0..4 {
+        let e = s[i].e;
+        m[(i, 0)] = -2.0 * e[0];
+        m[(i, 1)] = -2.0 * e[1];
+        m[(i, 2)] = -2.0 * e[2];
+        m[(i, 3)] = if chains[i].on_far_side {
+            2.0 * h * (e[0] * cos_t + e[1] * sin_t)
+        } else {
+            0.0
+        };
+    }
+    m
+}
+
+fn max_closure_error_mm(chains: &[ChainConstants; 4], s: &[ChainState; 4]) -> f64 {
+    (0..4)
+        .map(|i| (dot(s[i].e, s[i].e).sqrt() - chains[i].forearm).abs())
+        .fold(0.0, f64::max)
+}
+
+fn invert4(m: &Matrix4<f64>) -> Option<Matrix4<f64>> {
+    let scale = m.abs().max();
+    let inv = m.try_inverse()?;
+    (inv.iter().all(|v| v.is_finite())
+        && scale > 0.0
+        && m.determinant().abs() > 1e-30 * scale.powi(4))
+    .then_some(inv)
+}
+
+/// Solves a 4 x 4 system by Gaussian elimination with partial pivoting, unrolled on the stack.
+/// Returns the smallest relative pivot on failure.
+#[inline(always)]
+pub(crate) fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Result<[f64; 4], f64> {
+    let scale = a.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
+    let threshold = 1e-13 * scale;
+    for col in 0..4 {
+        let mut pivot_row = col;
+        for r in col + 1..4 {
+            if a[r][col].abs() > a[pivot_row][col].abs() {
+                pivot_row = r;
+            }
+        }
+        let pivot = a[pivot_row][col];
+        if !(pivot.abs() > threshold) {
+            return Err(if scale > 0.0 {
+                pivot.abs() / scale
+            } else {
+                0.0
+            });
+        }
+        a.swap(col, pivot_row);
+        b.swap(col, pivot_row);
+        let inv = 1.0 / pivot;
+        for r in col + 1..4 {
+            let factor = a[r][col] * inv;
+            for c in col..4 {
+                a[r][c] -= factor * a[col][c];
+            }
+            b[r] -= factor * b[col];
+        }
+    }
+    let mut x = [0.0; 4];
+    for r in (0..4).rev() {
+        let mut acc = b[r];
+        for c in r + 1..4 {
+            acc -= a[r][c] * x[c];
+        }
+        x[r] = acc / a[r][r];
+    }
+    Ok(x)
+}

@@ -1,0 +1,56 @@
+//! # par4-model: the kinematic model of the Par4 parallel robot
+//!
+//! Par4 (Nabat et al., IROS'05) moves its traveling plate with four arms driven by rotary
+//! motors; the plate's articulated parallelogram turns a plate rotation theta into a tool
+//! rotation (x4). Following Corbel et al. (MMAR'06), the plate is contracted to a bar of
+//! length `h`, and the robot is described by the 29 parameters of eq. 1,
+//!
+//! K = [xp_i, yp_i, zp_i, alpha_i, q_offset_i, l_i, L_i  (i = 0..3), h],
+//!
+//! stored chain-major in a [`Geometry`]. With u_i = (cos alpha_i, sin alpha_i, 0) and the
+//! geometric arm angle phi_i = q_i + q_offset_i, the arm tip and the plate points are
+//!
+//! A_i = P_i + l_i (cos(phi_i) u_i - sin(phi_i) z0),
+//! B'_0 = B'_1 = (X, Y, Z),  B'_2 = B'_3 = (X - h sin(theta), Y + h cos(theta), Z),
+//!
+//! and each chain closes when f_i = |A_i - B'_i|^2 - L_i^2 = 0 (eq. 3, with the forearm length).
+//! Everything here is built on that one closure function:
+//!
+//! - [`Kinematics::ikm`]: eq. 10-17, `I sin(phi) + J cos(phi) + K = 0` solved in closed form on a
+//!   fixed branch, with [`Kinematics::ikm_batch`] for throughput;
+//! - [`Kinematics::fkm`]: Newton on f(x, q) = 0 (eq. 18) with the analytic 4x4 Jacobian, warm
+//!   from a guess, and [`Kinematics::fkm_cold`], which follows the assembly mode of the home
+//!   pose by continuation in joint space;
+//! - the derivatives df/dx, df/dq, df/dK, the kinematic Jacobian dx/dq and the pose
+//!   sensitivity dx/dK = -(df/dx)^-1 df/dK;
+//! - [`SingularityMeasures`] and the workspace predicate [`Kinematics::in_workspace`].
+//!
+//! Units: mm and radians inside; geometry files use mm and degrees.
+//!
+//! ```
+//! use par4_model::{Geometry, Pose};
+//!
+//! let geometry = Geometry::par4_nominal();
+//! let model = geometry.kinematics();
+//! let pose = Pose::from_degrees(100.0, -20.0, -400.0, 15.0);
+//! let joints = model.ikm(&pose)?;
+//! let back = model.fkm_cold(&joints)?;
+//! assert!((back.x - pose.x).abs() < 1e-9 && (back.theta - pose.theta).abs() < 1e-12);
+//! # Ok::<(), par4_model::ModelError>(())
+//! ```
+
+mod batch;
+mod error;
+mod geometry;
+mod kinematics;
+mod pose;
+mod singularity;
+
+pub use error::ModelError;
+pub use geometry::{
+    CHAIN_KEYS, ChainGeometry, Geometry, PARAMETER_COUNT, PARAMETER_NAMES, PARAMETERS_PER_CHAIN,
+    ParameterKind, parameter_index, parameter_kind,
+};
+pub use kinematics::{FkmOptions, GeometryJacobian, Kinematics};
+pub use pose::{Joints, Pose, TOOL_AMPLIFICATION, plate_angle, tool_angle};
+pub use singularity::{SingularityMeasures, WorkspaceLimits, WorkspaceVerdict};
