@@ -1,1 +1,115 @@
-fn main() {}
+//! IKM and FKM throughput on 10,000 reachable poses of the nominal Par4.
+//!
+//! `fkm_batch` is the warm start used inside identification: each guess is within about 5 mm
+//! (and 0.5 deg) of the answer.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use par4_model::{Geometry, Joints, Pose, WorkspaceLimits};
+
+const BATCH: usize = 10_000;
+
+/// A small deterministic generator, so the bench needs no extra dependency.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_unit()
+    }
+}
+
+fn reachable_poses(count: usize) -> Vec<Pose> {
+    let model = Geometry::par4_nominal().kinematics();
+    let limits = WorkspaceLimits::default();
+    let mut rng = SplitMix(7);
+    let mut poses = Vec::with_capacity(count);
+    while poses.len() < count {
+        let pose = Pose::from_degrees(
+            rng.uniform(-300.0, 300.0),
+            rng.uniform(-330.0, 230.0),
+            rng.uniform(-650.0, -200.0),
+            rng.uniform(-45.0, 45.0),
+        );
+        if model.in_workspace(&pose, &limits) {
+            poses.push(pose);
+        }
+    }
+    poses
+}
+
+fn kinematics(c: &mut Criterion) {
+    let model = Geometry::par4_nominal().kinematics();
+    let poses = reachable_poses(BATCH);
+    let mut joints = vec![Joints::default(); BATCH];
+    model
+        .ikm_batch(&poses, &mut joints)
+        .expect("reachable poses");
+    let mut rng = SplitMix(11);
+    let guesses: Vec<Pose> = poses
+        .iter()
+        .map(|p| {
+            let mut d = [
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+            ];
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
+            d = d.map(|v| 5.0 * v / n);
+            Pose::new(
+                p.x + d[0],
+                p.y + d[1],
+                p.z + d[2],
+                p.theta + rng.uniform(-0.5, 0.5).to_radians(),
+            )
+        })
+        .collect();
+
+    let mut group = c.benchmark_group("kinematics");
+    group.throughput(Throughput::Elements(BATCH as u64));
+    let mut out = vec![Joints::default(); BATCH];
+    group.bench_function("ikm_batch", |b| {
+        b.iter(|| {
+            model
+                .ikm_batch(black_box(&poses), black_box(&mut out))
+                .unwrap()
+        })
+    });
+    let mut found = vec![Pose::default(); BATCH];
+    group.bench_function("fkm_batch", |b| {
+        b.iter(|| {
+            model
+                .fkm_batch(
+                    black_box(&joints),
+                    black_box(&guesses),
+                    black_box(&mut found),
+                )
+                .unwrap()
+        })
+    });
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("ikm_single", |b| {
+        b.iter(|| model.ikm(black_box(&poses[17])).unwrap())
+    });
+    group.bench_function("fkm_single", |b| {
+        b.iter(|| {
+            model
+                .fkm(black_box(&joints[17]), black_box(&guesses[17]))
+                .unwrap()
+        })
+    });
+    group.bench_function("fkm_cold_single", |b| {
+        b.iter(|| model.fkm_cold(black_box(&joints[17])).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, kinematics);
+criterion_main!(benches);

@@ -78,6 +78,9 @@ impl Kinematics {
     }
 
     /// The vector kernel: returns a bit mask of the lanes to redo with the scalar IKM.
+    ///
+    /// Every loop runs over lanes with no loop-carried state, so each one becomes a few vector
+    /// instructions; the flags are reduced to a mask only at the end.
     #[inline(always)]
     fn ikm_lanes(&self, poses: &[Pose; LANES], out: &mut [Joints; LANES]) -> u32 {
         let h = self.geometry().h;
@@ -85,29 +88,27 @@ impl Kinematics {
         let y: [f64; LANES] = std::array::from_fn(|l| poses[l].y);
         let z: [f64; LANES] = std::array::from_fn(|l| poses[l].z);
         let theta: [f64; LANES] = std::array::from_fn(|l| poses[l].theta);
-        let mut redo = 0u32;
-        let mut sin_t = [0.0; LANES];
-        let mut cos_t = [0.0; LANES];
+        let mut bad = [0u64; LANES];
+        let mut far_x = [0.0; LANES];
+        let mut far_y = [0.0; LANES];
         for l in 0..LANES {
             let (s, c) = sin_cos_small(theta[l]);
-            sin_t[l] = s;
-            cos_t[l] = c;
-            // Also catches NaN.
-            if !(theta[l].abs() <= std::f64::consts::FRAC_PI_4) {
-                redo |= 1 << l;
-            }
+            far_x[l] = x[l] - h * s;
+            far_y[l] = y[l] + h * c;
+            // The polynomials hold for |theta| <= pi/4; this also catches NaN.
+            bad[l] |= u64::from(!(theta[l].abs() <= std::f64::consts::FRAC_PI_4));
         }
         let mut q = [[0.0; LANES]; 4];
         for (i, chain) in self.chains.iter().enumerate() {
             let two_l = 2.0 * chain.arm;
+            let (bx, by) = if chain.on_far_side {
+                (&far_x, &far_y)
+            } else {
+                (&x, &y)
+            };
             for l in 0..LANES {
-                let (bx, by) = if chain.on_far_side {
-                    (x[l] - h * sin_t[l], y[l] + h * cos_t[l])
-                } else {
-                    (x[l], y[l])
-                };
-                let dx = bx - chain.p[0];
-                let dy = by - chain.p[1];
+                let dx = bx[l] - chain.p[0];
+                let dy = by[l] - chain.p[1];
                 let dz = z[l] - chain.p[2];
                 let ci = two_l * dz;
                 let cj = -two_l * (dx * chain.cos_alpha + dy * chain.sin_alpha);
@@ -115,20 +116,20 @@ impl Kinematics {
                 let discriminant = ci * ci + cj * cj - ck * ck;
                 let root = discriminant.max(0.0).sqrt();
                 let den = root - ci;
-                // The scalar path picks the better of two equivalent quotients; here the lanes
-                // whose first quotient is not clearly the better one are sent back to it.
-                let good = discriminant >= 0.0 && den > (ck - cj).abs() && den > 0.0;
-                if !good {
-                    redo |= 1 << l;
-                }
-                let t = (cj + ck) / den;
-                q[i][l] = 2.0 * atan(t) - chain.q_offset;
+                // Same test as the scalar path: the quotient is used when `root - I` does not cancel.
+                let good = discriminant >= 0.0 && den > 0.25 * (root + ci.abs());
+                bad[l] |= u64::from(!good);
+                q[i][l] = 2.0 * atan((cj + ck) / den) - chain.q_offset;
             }
         }
         for l in 0..LANES {
             out[l] = Joints([q[0][l], q[1][l], q[2][l], q[3][l]]);
         }
-        redo
+        let mut mask = 0u32;
+        for (l, b) in bad.iter().enumerate() {
+            mask |= (*b as u32) << l;
+        }
+        mask
     }
 
     /// The warm-started FKM of every joint reading, each from its own guess. Allocates nothing.
@@ -152,6 +153,30 @@ impl Kinematics {
             })?;
         }
         Ok(())
+    }
+}
+
+/// sin and cos of any angle: Cody-Waite reduction by pi/2 then the polynomials, which is
+/// several times faster than libm for the angles of a robot; libm beyond |x| = 1e5.
+#[inline(always)]
+pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
+    if x.abs() <= std::f64::consts::FRAC_PI_4 {
+        return sin_cos_small(x);
+    }
+    if !(x.abs() < 1e5) {
+        return x.sin_cos();
+    }
+    // pi/2 split so that k * PIO2_HI is exact for |k| < 2^20.
+    const PIO2_HI: f64 = 1.570_796_326_734_125_6;
+    const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
+    let k = (x * std::f64::consts::FRAC_2_PI).round();
+    let r = (x - k * PIO2_HI) - k * PIO2_LO;
+    let (s, c) = sin_cos_small(r);
+    match (k as i64).rem_euclid(4) {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
     }
 }
 
@@ -182,7 +207,7 @@ fn sin_cos_small(x: f64) -> (f64, f64) {
 
 /// atan on the whole real line (Cephes atan.c), branch-free so that it vectorises.
 #[inline(always)]
-fn atan(t: f64) -> f64 {
+pub(crate) fn atan(t: f64) -> f64 {
     const P: [f64; 5] = [
         -8.750_608_600_031_904e-1,
         -1.615_753_718_733_365e1,
@@ -245,6 +270,17 @@ mod tests {
         assert!(worst < 4e-16, "worst relative error {worst:e}");
         assert_eq!(atan(0.0), 0.0);
         assert!((atan(1e300) - std::f64::consts::FRAC_PI_2).abs() < 1e-16);
+    }
+
+    #[test]
+    fn reduced_sin_cos_matches_libm() {
+        let mut worst = 0.0_f64;
+        for k in -200000..=200000 {
+            let x = k as f64 * 1e-4 * std::f64::consts::PI;
+            let (s, c) = sin_cos(x);
+            worst = worst.max((s - x.sin()).abs()).max((c - x.cos()).abs());
+        }
+        assert!(worst < 2e-15, "worst error {worst:e}");
     }
 
     #[test]

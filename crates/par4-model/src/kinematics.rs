@@ -386,15 +386,16 @@ impl Kinematics {
         // The arm tips do not move while the plate is searched for: compute them once.
         let tips: [[f64; 3]; 4] = std::array::from_fn(|i| {
             let c = &self.chains[i];
-            let (s, co) = (joints.0[i] + c.q_offset).sin_cos();
+            let (s, co) = crate::batch::sin_cos(joints.0[i] + c.q_offset);
             c.arm_tip(s, co)
         });
         let forearm_sq: [f64; 4] =
             std::array::from_fn(|i| self.chains[i].forearm * self.chains[i].forearm);
         let mut x = [guess.x, guess.y, guess.z, guess.theta];
         let mut residual = f64::INFINITY;
+        let mut previous_move = f64::INFINITY;
         for iteration in 1..=options.max_iterations {
-            let (sin_t, cos_t) = x[3].sin_cos();
+            let (sin_t, cos_t) = crate::batch::sin_cos(x[3]);
             let far = [x[0] - h * sin_t, x[1] + h * cos_t, x[2]];
             let near = [x[0], x[1], x[2]];
             let mut jac = [[0.0; 4]; 4];
@@ -439,9 +440,16 @@ impl Kinematics {
             let moved = (step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
                 .sqrt()
                 .max((h * step[3]).abs());
-            if moved <= options.tolerance {
+            // Newton converges quadratically, so the error left after this step is about
+            // c * moved^2, with c = moved / previous^2 measured on the last two steps. Stopping on
+            // that estimate saves the final confirming iteration.
+            let remaining_error = moved * moved * (moved / (previous_move * previous_move));
+            if moved <= options.tolerance
+                || (moved < 1e-3 && remaining_error <= 0.01 * options.tolerance)
+            {
                 return Ok((Pose::from_array(x), iteration));
             }
+            previous_move = moved;
             if !moved.is_finite() || moved > 1e6 {
                 break;
             }
@@ -601,45 +609,98 @@ fn invert4(m: &Matrix4<f64>) -> Option<Matrix4<f64>> {
     .then_some(inv)
 }
 
-/// Solves a 4 x 4 system by Gaussian elimination with partial pivoting, unrolled on the stack.
-/// Returns the smallest relative pivot on failure.
+/// Solves a 4 x 4 system with the adjugate built from 2 x 2 minors: branch-free, so it
+/// pipelines well, and accurate enough for Newton steps away from singularity (each Newton
+/// iteration re-evaluates the residual, so an inexact step only costs speed, never accuracy).
+///
+/// Returns `Err(ratio)` when |det| is below 1e-12 of Hadamard's bound (the product of the row
+/// norms), a scale-free sign of a singular matrix.
 #[inline(always)]
-pub(crate) fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Result<[f64; 4], f64> {
-    let scale = a.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
-    let threshold = 1e-13 * scale;
-    for col in 0..4 {
-        let mut pivot_row = col;
-        for r in col + 1..4 {
-            if a[r][col].abs() > a[pivot_row][col].abs() {
-                pivot_row = r;
-            }
-        }
-        let pivot = a[pivot_row][col];
-        if !(pivot.abs() > threshold) {
-            return Err(if scale > 0.0 {
-                pivot.abs() / scale
-            } else {
-                0.0
-            });
-        }
-        a.swap(col, pivot_row);
-        b.swap(col, pivot_row);
-        let inv = 1.0 / pivot;
-        for r in col + 1..4 {
-            let factor = a[r][col] * inv;
-            for c in col..4 {
-                a[r][c] -= factor * a[col][c];
-            }
-            b[r] -= factor * b[col];
-        }
+pub(crate) fn solve4(a: [[f64; 4]; 4], b: [f64; 4]) -> Result<[f64; 4], f64> {
+    let [
+        [a00, a01, a02, a03],
+        [a10, a11, a12, a13],
+        [a20, a21, a22, a23],
+        [a30, a31, a32, a33],
+    ] = a;
+    let s0 = a00 * a11 - a10 * a01;
+    let s1 = a00 * a12 - a10 * a02;
+    let s2 = a00 * a13 - a10 * a03;
+    let s3 = a01 * a12 - a11 * a02;
+    let s4 = a01 * a13 - a11 * a03;
+    let s5 = a02 * a13 - a12 * a03;
+    let c5 = a22 * a33 - a32 * a23;
+    let c4 = a21 * a33 - a31 * a23;
+    let c3 = a21 * a32 - a31 * a22;
+    let c2 = a20 * a33 - a30 * a23;
+    let c1 = a20 * a32 - a30 * a22;
+    let c0 = a20 * a31 - a30 * a21;
+    let det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0;
+    let row_norms: f64 = a
+        .iter()
+        .map(|r| (r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]).sqrt())
+        .product();
+    let ratio = det.abs() / row_norms;
+    if !(ratio > 1e-12) {
+        return Err(if ratio.is_finite() { ratio } else { 0.0 });
     }
-    let mut x = [0.0; 4];
-    for r in (0..4).rev() {
-        let mut acc = b[r];
-        for c in r + 1..4 {
-            acc -= a[r][c] * x[c];
+    let inv = [
+        [
+            a11 * c5 - a12 * c4 + a13 * c3,
+            -a01 * c5 + a02 * c4 - a03 * c3,
+            a31 * s5 - a32 * s4 + a33 * s3,
+            -a21 * s5 + a22 * s4 - a23 * s3,
+        ],
+        [
+            -a10 * c5 + a12 * c2 - a13 * c1,
+            a00 * c5 - a02 * c2 + a03 * c1,
+            -a30 * s5 + a32 * s2 - a33 * s1,
+            a20 * s5 - a22 * s2 + a23 * s1,
+        ],
+        [
+            a10 * c4 - a11 * c2 + a13 * c0,
+            -a00 * c4 + a01 * c2 - a03 * c0,
+            a30 * s4 - a31 * s2 + a33 * s0,
+            -a20 * s4 + a21 * s2 - a23 * s0,
+        ],
+        [
+            -a10 * c3 + a11 * c1 - a12 * c0,
+            a00 * c3 - a01 * c1 + a02 * c0,
+            -a30 * s3 + a31 * s1 - a32 * s0,
+            a20 * s3 - a21 * s1 + a22 * s0,
+        ],
+    ];
+    let inv_det = 1.0 / det;
+    Ok(std::array::from_fn(|r| {
+        inv_det * (inv[r][0] * b[0] + inv[r][1] * b[1] + inv[r][2] * b[2] + inv[r][3] * b[3])
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adjugate_solve_matches_lu() {
+        let a = [
+            [3.0, -1.0, 2.0, 0.0],
+            [1.0, 4.0, -2.0, 0.0],
+            [0.5, 2.0, 5.0, 7.0],
+            [-1.0, 3.0, 1.0, -6.0],
+        ];
+        let b = [1.0, -2.0, 3.0, 0.5];
+        let x = solve4(a, b).unwrap();
+        let m = Matrix4::from_fn(|r, c| a[r][c]);
+        let expected = m.lu().solve(&Vector4::from(b)).unwrap();
+        for k in 0..4 {
+            assert!((x[k] - expected[k]).abs() < 1e-14, "{x:?} vs {expected:?}");
         }
-        x[r] = acc / a[r][r];
+        let singular = [
+            [1.0, 2.0, 3.0, 4.0],
+            [2.0, 4.0, 6.0, 8.0],
+            [0.0, 1.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0, 0.0],
+        ];
+        assert!(solve4(singular, b).is_err());
     }
-    Ok(x)
 }

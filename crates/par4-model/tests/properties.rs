@@ -1,0 +1,266 @@
+//! Property tests: the IKM/FKM round trip and every analytic Jacobian against central finite
+//! differences, over random reachable poses of random perturbed geometries.
+
+use par4_model::{
+    Geometry, Joints, Kinematics, PARAMETER_COUNT, ParameterKind, Pose, WorkspaceLimits,
+    parameter_kind,
+};
+use proptest::prelude::*;
+
+/// The nominal Par4 with every length moved by up to 4 mm and every angle by up to 1 deg.
+fn perturbed_geometry() -> impl Strategy<Value = Geometry> {
+    prop::collection::vec(-1.0..1.0_f64, PARAMETER_COUNT).prop_map(|u| {
+        let mut k = Geometry::par4_nominal().to_vector();
+        for (i, ui) in u.into_iter().enumerate() {
+            k[i] += match parameter_kind(i) {
+                ParameterKind::Length => 4.0 * ui,
+                ParameterKind::Angle => 1.0_f64.to_radians() * ui,
+            };
+        }
+        Geometry::from_vector(&k).unwrap()
+    })
+}
+
+/// A geometry and a pose inside its workspace (joints within +-45 deg, away from singularities).
+fn reachable_case() -> impl Strategy<Value = (Geometry, Pose, Joints)> {
+    (
+        perturbed_geometry(),
+        -300.0..300.0_f64,
+        -330.0..230.0_f64,
+        -650.0..-200.0_f64,
+        -45.0..45.0_f64,
+    )
+        .prop_filter_map("pose outside the workspace", |(g, x, y, z, theta)| {
+            let pose = Pose::from_degrees(x, y, z, theta);
+            let model = g.kinematics();
+            if !model.in_workspace(&pose, &WorkspaceLimits::default()) {
+                return None;
+            }
+            let q = model.ikm(&pose).ok()?;
+            Some((g, pose, q))
+        })
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+fn max_abs(a: &[f64]) -> f64 {
+    a.iter().fold(0.0_f64, |m, v| m.max(v.abs()))
+}
+
+fn pose_distance(a: &Pose, b: &Pose) -> f64 {
+    ((a.x - b.x).powi(2) + (a.y - b.y).powi(2) + (a.z - b.z).powi(2)).sqrt()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, max_global_rejects: 100_000, ..ProptestConfig::default() })]
+
+    #[test]
+    fn ikm_fkm_round_trip((g, pose, q) in reachable_case()) {
+        let model = g.kinematics();
+        let cold = model.fkm_cold(&q).unwrap();
+        prop_assert!(pose_distance(&cold, &pose) < 1e-9, "cold {cold:?} vs {pose:?}");
+        prop_assert!((cold.theta - pose.theta).abs() * g.h < 1e-9);
+        let guess = Pose::new(pose.x + 3.0, pose.y - 2.0, pose.z + 2.5, pose.theta + 0.01);
+        let warm = model.fkm(&q, &guess).unwrap();
+        prop_assert!(pose_distance(&warm, &pose) < 1e-9, "warm {warm:?} vs {pose:?}");
+        let residual = max_abs(&model.closure_errors_mm(&warm, &q));
+        prop_assert!(residual < 1e-9, "closure error {residual:e} mm");
+    }
+
+    #[test]
+    fn ikm_batch_matches_scalar(cases in prop::collection::vec(reachable_case(), 1..40)) {
+        let model = cases[0].0.kinematics();
+        let poses: Vec<Pose> = cases.iter().map(|c| c.1).collect();
+        let mut out = vec![Joints::default(); poses.len()];
+        // Poses reachable for their own geometry may not be for the first one: compare only
+        // when the whole batch is reachable, and check the failing index otherwise.
+        match model.ikm_batch(&poses, &mut out) {
+            Ok(()) => for (p, q) in poses.iter().zip(&out) {
+                let s = model.ikm(p).unwrap();
+                prop_assert!(max_abs_diff(&q.0, &s.0) < 1e-13, "{q:?} vs {s:?}");
+            },
+            Err(par4_model::ModelError::Batch { index, .. }) => {
+                prop_assert!(model.ikm(&poses[index]).is_err());
+                for k in 0..index {
+                    prop_assert!(model.ikm(&poses[k]).is_ok());
+                }
+            }
+            Err(other) => prop_assert!(false, "unexpected error {other}"),
+        }
+    }
+
+    #[test]
+    fn closure_pose_jacobian_matches_finite_differences((g, pose, q) in reachable_case()) {
+        let model = g.kinematics();
+        let analytic = model.closure_jacobian_pose(&pose, &q);
+        for k in 0..4 {
+            let step = if k == 3 { 1e-6 } else { 1e-4 };
+            let fd = central(|t| {
+                let mut a = pose.to_array();
+                a[k] += t;
+                model.closure_residuals(&Pose::from_array(a), &q)
+            }, step);
+            let col: Vec<f64> = (0..4).map(|r| analytic[(r, k)]).collect();
+            let tolerance = 1e-7 * max_abs(&col) + closure_rounding_floor(step);
+            prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "column {k}: {col:?} vs {fd:?}");
+        }
+    }
+
+    #[test]
+    fn closure_joint_and_geometry_jacobians_match_finite_differences((g, pose, q) in reachable_case()) {
+        let model = g.kinematics();
+        let dq = model.closure_jacobian_joints(&pose, &q);
+        for k in 0..4 {
+            let fd = central(|t| {
+                let mut qq = q;
+                qq.0[k] += t;
+                model.closure_residuals(&pose, &qq)
+            }, 1e-6);
+            for r in 0..4 {
+                let expected = if r == k { dq[k] } else { 0.0 };
+                let tolerance = 1e-7 * dq[k].abs() + closure_rounding_floor(1e-6);
+                prop_assert!((fd[r] - expected).abs() <= tolerance, "df{r}/dq{k}: {expected} vs {}", fd[r]);
+            }
+        }
+        let dk = model.closure_jacobian_geometry(&pose, &q);
+        let k0 = g.to_vector();
+        for p in 0..PARAMETER_COUNT {
+            // f is quadratic in the lengths, so a large step is exact up to rounding.
+            let step = match parameter_kind(p) { ParameterKind::Length => 1e-2, ParameterKind::Angle => 1e-6 };
+            let fd = central(|t| {
+                let mut k = k0;
+                k[p] += t;
+                Geometry::from_vector(&k).unwrap().kinematics().closure_residuals(&pose, &q)
+            }, step);
+            let col: Vec<f64> = (0..4).map(|r| dk[(r, p)]).collect();
+            let tolerance = 1e-7 * max_abs(&col) + closure_rounding_floor(step);
+            prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "parameter {p}: {col:?} vs {fd:?}");
+        }
+    }
+
+    #[test]
+    fn kinematic_jacobian_and_pose_sensitivity_match_finite_differences((g, pose, q) in reachable_case()) {
+        let model = g.kinematics();
+        let dxdq = model.kinematic_jacobian(&pose, &q).unwrap();
+        for k in 0..4 {
+            let fd = central(|t| {
+                let mut qq = q;
+                qq.0[k] += t;
+                model.fkm(&qq, &pose).unwrap().to_array()
+            }, 1e-6);
+            let col: Vec<f64> = (0..4).map(|r| dxdq[(r, k)]).collect();
+            let tolerance = 1e-6 * max_abs(&col) + fkm_floor(1e-6);
+            prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dq{k}: {col:?} vs {fd:?}");
+        }
+        let dxdk = model.pose_sensitivity(&pose, &q).unwrap();
+        let k0 = g.to_vector();
+        for p in 0..PARAMETER_COUNT {
+            let step = match parameter_kind(p) { ParameterKind::Length => 1e-3, ParameterKind::Angle => 1e-6 };
+            let fd = central(|t| {
+                let mut k = k0;
+                k[p] += t;
+                let perturbed: Kinematics = Geometry::from_vector(&k).unwrap().kinematics();
+                perturbed.fkm(&q, &pose).unwrap().to_array()
+            }, step);
+            let col: Vec<f64> = (0..4).map(|r| dxdk[(r, p)]).collect();
+            let tolerance = 1e-6 * max_abs(&col) + fkm_floor(step);
+            prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dK{p}: {col:?} vs {fd:?}");
+        }
+    }
+
+    #[test]
+    fn singularity_measures_are_in_range((g, pose, q) in reachable_case()) {
+        let m = g.kinematics().singularity_measures(&pose, &q);
+        prop_assert!(m.parallel_condition >= 1.0 && m.parallel_condition <= WorkspaceLimits::default().max_parallel_condition);
+        for s in m.serial_margins {
+            prop_assert!((WorkspaceLimits::default().min_serial_margin..=1.0 + 1e-12).contains(&s), "{s}");
+        }
+    }
+}
+
+/// The rounding noise of a central difference of closure residuals: the terms of f are about
+/// 3e5 mm^2, each known to a few ulp.
+fn closure_rounding_floor(step: f64) -> f64 {
+    4.0 * f64::EPSILON * 3e5 / step
+}
+
+/// The noise of a central difference of FKM results, each converged to 1e-10 mm.
+fn fkm_floor(step: f64) -> f64 {
+    2e-10 / step
+}
+
+fn central<const N: usize>(f: impl Fn(f64) -> [f64; N], step: f64) -> Vec<f64> {
+    let plus = f(step);
+    let minus = f(-step);
+    (0..N)
+        .map(|i| (plus[i] - minus[i]) / (2.0 * step))
+        .collect()
+}
+
+#[test]
+fn tool_rotation_amplifies_by_four() {
+    let quarter = std::f64::consts::FRAC_PI_4;
+    assert_eq!(par4_model::tool_angle(quarter), std::f64::consts::PI);
+    assert_eq!(par4_model::tool_angle(-quarter), -std::f64::consts::PI);
+    assert_eq!(par4_model::plate_angle(par4_model::tool_angle(0.3)), 0.3);
+}
+
+#[test]
+fn unreachable_pose_names_chain_and_discriminant() {
+    let model = Geometry::par4_nominal().kinematics();
+    let err = model.ikm(&Pose::new(0.0, -50.0, -2000.0, 0.0)).unwrap_err();
+    match err {
+        par4_model::ModelError::Unreachable {
+            chain,
+            discriminant,
+        } => {
+            assert_eq!(chain, 0);
+            assert!(discriminant < 0.0);
+        }
+        other => panic!("expected Unreachable, got {other}"),
+    }
+    assert!(model.ikm(&Pose::new(0.0, f64::NAN, -300.0, 0.0)).is_err());
+}
+
+#[test]
+fn singular_or_hopeless_fkm_reports_iterations_and_residual() {
+    let model = Geometry::par4_nominal().kinematics();
+    // Joints with every arm pointing straight up cannot be closed by the forearms.
+    let q = Joints::from_degrees([-170.0, -170.0, -170.0, -170.0]);
+    match model.fkm(&q, &Geometry::par4_nominal().home_pose()) {
+        Err(par4_model::ModelError::NotConverged {
+            iterations,
+            residual,
+        }) => {
+            assert!(iterations > 0 && residual > 1.0, "{iterations} {residual}");
+        }
+        Err(par4_model::ModelError::SingularJacobian {
+            iterations,
+            residual,
+            ..
+        }) => {
+            assert!(iterations > 0 && residual > 1.0, "{iterations} {residual}");
+        }
+        other => panic!("expected a failure, got {other:?}"),
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, max_global_rejects: 100_000, ..ProptestConfig::default() })]
+
+    /// The warm FKM's stopping rule (step below the tolerance, or the quadratic-convergence
+    /// estimate of the remaining error below a hundredth of it) really delivers 1e-10 mm.
+    #[test]
+    fn fkm_meets_its_tolerance((g, pose, q) in reachable_case(), dx in -5.0..5.0_f64, dy in -5.0..5.0_f64, dz in -5.0..5.0_f64) {
+        let model = g.kinematics();
+        let guess = Pose::new(pose.x + dx, pose.y + dy, pose.z + dz, pose.theta - 0.005);
+        let found = model.fkm(&q, &guess).unwrap();
+        prop_assert!(pose_distance(&found, &pose) < 1e-10, "{:e}", pose_distance(&found, &pose));
+        prop_assert!((found.theta - pose.theta).abs() * g.h < 1e-10);
+    }
+}
