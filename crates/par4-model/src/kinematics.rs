@@ -231,7 +231,7 @@ impl Kinematics {
 
     /// Closed-form inverse kinematics (eq. 10-17): the joint readings that put B'0 at `pose`.
     pub fn ikm(&self, pose: &Pose) -> Result<Joints, ModelError> {
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         let mut q = [0.0; 4];
         for (i, chain) in self.chains.iter().enumerate() {
             q[i] = chain.joint(i, chain.plate_point(pose, self.geometry.h, sin_t, cos_t))?;
@@ -242,10 +242,10 @@ impl Kinematics {
     /// The states of the four chains.
     #[inline(always)]
     fn states(&self, pose: &Pose, joints: &Joints) -> [ChainState; 4] {
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         std::array::from_fn(|i| {
             let c = &self.chains[i];
-            let (sin_phi, cos_phi) = (joints.0[i] + c.q_offset).sin_cos();
+            let (sin_phi, cos_phi) = crate::batch::sin_cos(joints.0[i] + c.q_offset);
             c.state(
                 c.plate_point(pose, self.geometry.h, sin_t, cos_t),
                 sin_phi,
@@ -269,7 +269,7 @@ impl Kinematics {
     /// df/dx: the 4 x 4 derivative of the closure residuals with respect to (X, Y, Z, theta).
     pub fn closure_jacobian_pose(&self, pose: &Pose, joints: &Joints) -> Matrix4<f64> {
         let s = self.states(pose, joints);
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t)
     }
 
@@ -283,7 +283,7 @@ impl Kinematics {
     /// df/dK: the 4 x 29 derivative of the closure residuals with respect to all parameters.
     pub fn closure_jacobian_geometry(&self, pose: &Pose, joints: &Joints) -> GeometryJacobian {
         let s = self.states(pose, joints);
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         let mut jac = GeometryJacobian::zeros();
         for i in 0..4 {
             let block = geometry_row_block(&self.chains[i], &s[i]);
@@ -329,7 +329,7 @@ impl Kinematics {
         out: &mut [[f64; PARAMETER_COUNT]; 4],
     ) -> Result<(), ModelError> {
         let s = self.states(pose, joints);
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         let dfdx = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
         let inv = invert4(&dfdx).ok_or_else(|| ModelError::SingularJacobian {
             iterations: 0,
@@ -359,7 +359,7 @@ impl Kinematics {
         joints: &Joints,
     ) -> Result<Matrix4<f64>, ModelError> {
         let s = self.states(pose, joints);
-        let (sin_t, cos_t) = pose.theta.sin_cos();
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
         let dfdx = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
         invert4(&dfdx).ok_or_else(|| ModelError::SingularJacobian {
             iterations: 0,
@@ -382,6 +382,35 @@ impl Kinematics {
         guess: &Pose,
         options: &FkmOptions,
     ) -> Result<(Pose, usize), ModelError> {
+        self.newton(joints, guess, options)
+            .map(|(pose, iterations, _)| (pose, iterations))
+    }
+
+    /// The warm FKM together with the sign of det(df/dx) at the solution, +1 or -1: two
+    /// solutions with different signs are in different assembly modes, which lets a caller that
+    /// tracks a mode detect a jump at no extra cost.
+    pub fn fkm_with_mode(&self, joints: &Joints, guess: &Pose) -> Result<(Pose, f64), ModelError> {
+        self.newton(joints, guess, &FkmOptions::default())
+            .map(|(pose, _, det)| (pose, det.signum()))
+    }
+
+    /// The sign of det(df/dx) at a pose, +1 or -1 (0 on a parallel singularity): the assembly
+    /// mode as [`Self::fkm_with_mode`] reports it.
+    pub fn assembly_sign(&self, pose: &Pose, joints: &Joints) -> f64 {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
+        let m = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
+        m.determinant().signum()
+    }
+
+    /// Newton on the closure equations; also returns det(df/dx) at the last iterate, whose sign
+    /// tells the assembly mode.
+    fn newton(
+        &self,
+        joints: &Joints,
+        guess: &Pose,
+        options: &FkmOptions,
+    ) -> Result<(Pose, usize, f64), ModelError> {
         let h = self.geometry.h;
         // The arm tips do not move while the plate is searched for: compute them once.
         let tips: [[f64; 3]; 4] = std::array::from_fn(|i| {
@@ -394,6 +423,7 @@ impl Kinematics {
         let mut x = [guess.x, guess.y, guess.z, guess.theta];
         let mut residual = f64::INFINITY;
         let mut previous_move = f64::INFINITY;
+        let mut det: f64;
         for iteration in 1..=options.max_iterations {
             let (sin_t, cos_t) = crate::batch::sin_cos(x[3]);
             let far = [x[0] - h * sin_t, x[1] + h * cos_t, x[2]];
@@ -425,7 +455,10 @@ impl Kinematics {
                 });
             }
             let step = match solve4(jac, rhs) {
-                Ok(step) => step,
+                Ok((step, d)) => {
+                    det = d;
+                    step
+                }
                 Err(pivot) => {
                     return Err(ModelError::SingularJacobian {
                         iterations: iteration,
@@ -447,7 +480,7 @@ impl Kinematics {
             if moved <= options.tolerance
                 || (moved < 1e-3 && remaining_error <= 0.01 * options.tolerance)
             {
-                return Ok((Pose::from_array(x), iteration));
+                return Ok((Pose::from_array(x), iteration, det));
             }
             previous_move = moved;
             if !moved.is_finite() || moved > 1e6 {
@@ -473,60 +506,56 @@ impl Kinematics {
     /// [`Self::fkm_cold`] from an explicit home pose, whose assembly mode is followed.
     pub fn fkm_cold_from(&self, joints: &Joints, home: &Pose) -> Result<Pose, ModelError> {
         let start_joints = self.ikm(home)?;
-        let options = FkmOptions {
-            tolerance: 1e-10,
-            max_iterations: 12,
-        };
         let corrector = FkmOptions {
             tolerance: 1e-7,
             max_iterations: 8,
         };
+        let h = self.geometry.h;
+        let norm =
+            |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
         let mut pose = *home;
         let mut q = start_joints;
-        let mut det_sign = self.closure_jacobian_pose(&pose, &q).determinant().signum();
+        let (mut tangent_base, mut det) = self.tangent(&pose, &q)?;
         let mut fraction = 0.0_f64;
-        let mut step = 0.25_f64;
+        let mut step = 0.5_f64;
         let target = joints.0;
         while fraction < 1.0 {
             let next = (fraction + step).min(1.0);
             let q_next = Joints(std::array::from_fn(|i| {
                 start_joints.0[i] + next * (target[i] - start_joints.0[i])
             }));
-            let accepted = (|| {
-                let dxdq = self.kinematic_jacobian(&pose, &q)?;
-                let dq = Vector4::from(std::array::from_fn(|i| q_next.0[i] - q.0[i]));
-                let predicted_motion = dxdq * dq;
-                let predicted = Pose::from_array(std::array::from_fn(|i| {
-                    pose.to_array()[i] + predicted_motion[i]
-                }));
-                let (corrected, _) = self.fkm_with(&q_next, &predicted, &corrector)?;
-                let h = self.geometry.h;
-                let norm = |v: [f64; 4]| {
-                    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt()
-                };
+            // Euler predictor: dx = -(df/dx)^-1 (df/dq . dq), df/dq being diagonal.
+            let attempt = (|| {
+                let rhs: [f64; 4] =
+                    std::array::from_fn(|i| -tangent_base.1[i] * (q_next.0[i] - q.0[i]));
+                let (motion, _) =
+                    solve4(tangent_base.0, rhs).map_err(|pivot| ModelError::SingularJacobian {
+                        iterations: 0,
+                        residual: 0.0,
+                        pivot,
+                    })?;
+                let predicted =
+                    Pose::from_array(std::array::from_fn(|i| pose.to_array()[i] + motion[i]));
+                let (corrected, _, corrected_det) = self.newton(&q_next, &predicted, &corrector)?;
                 let correction = norm(std::array::from_fn(|i| {
                     corrected.to_array()[i] - predicted.to_array()[i]
                 }));
-                let motion = norm(predicted_motion.into());
-                let sign = self
-                    .closure_jacobian_pose(&corrected, &q_next)
-                    .determinant()
-                    .signum();
-                if correction > 0.3 * motion + 1e-6 || sign != det_sign {
+                if correction > 1.0 * norm(motion) + 1e-6 || corrected_det.signum() != det.signum()
+                {
                     return Err(ModelError::NotConverged {
                         iterations: 0,
                         residual: correction,
                     });
                 }
-                Ok((corrected, sign))
+                Ok(corrected)
             })();
-            match accepted {
-                Ok((corrected, sign)) => {
+            match attempt {
+                Ok(corrected) => {
                     pose = corrected;
                     q = q_next;
-                    det_sign = sign;
                     fraction = next;
-                    step = (step * 2.0).min(0.5);
+                    (tangent_base, det) = self.tangent(&pose, &q)?;
+                    step = (step * 2.0).min(1.0);
                 }
                 Err(e) => {
                     step *= 0.5;
@@ -539,8 +568,32 @@ impl Kinematics {
                 }
             }
         }
-        let (pose, _) = self.fkm_with(joints, &pose, &options)?;
+        let (pose, _) = self.fkm_with(joints, &pose, &FkmOptions::default())?;
         Ok(pose)
+    }
+
+    /// df/dx (as rows) and the diagonal of df/dq at a pose, with det(df/dx): what one
+    /// continuation step needs, from a single evaluation of the chain states.
+    #[allow(clippy::type_complexity)]
+    fn tangent(
+        &self,
+        pose: &Pose,
+        joints: &Joints,
+    ) -> Result<(([[f64; 4]; 4], [f64; 4]), f64), ModelError> {
+        let s = self.states(pose, joints);
+        let (sin_t, cos_t) = crate::batch::sin_cos(pose.theta);
+        let m = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
+        let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
+        let dq: [f64; 4] = std::array::from_fn(|i| s[i].d_phi());
+        let det = inverse4(&rows).map(|(_, det)| det).unwrap_or(0.0);
+        if !det.is_finite() || det == 0.0 {
+            return Err(ModelError::SingularJacobian {
+                iterations: 0,
+                residual: max_closure_error_mm(&self.chains, &s),
+                pivot: 0.0,
+            });
+        }
+        Ok(((rows, dq), det))
     }
 }
 
@@ -601,28 +654,26 @@ fn max_closure_error_mm(chains: &[ChainConstants; 4], s: &[ChainState; 4]) -> f6
 }
 
 fn invert4(m: &Matrix4<f64>) -> Option<Matrix4<f64>> {
-    let scale = m.abs().max();
-    let inv = m.try_inverse()?;
-    (inv.iter().all(|v| v.is_finite())
-        && scale > 0.0
-        && m.determinant().abs() > 1e-30 * scale.powi(4))
-    .then_some(inv)
+    let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
+    let (inv, _) = inverse4(&rows).ok()?;
+    Some(Matrix4::from_fn(|r, c| inv[r][c]))
 }
 
-/// Solves a 4 x 4 system with the adjugate built from 2 x 2 minors: branch-free, so it
-/// pipelines well, and accurate enough for Newton steps away from singularity (each Newton
-/// iteration re-evaluates the residual, so an inexact step only costs speed, never accuracy).
+/// The inverse of a 4 x 4 matrix from the adjugate built with 2 x 2 minors, and its
+/// determinant: branch-free, so it pipelines well, and accurate to about cond * eps, which is
+/// ample for Newton steps and sensitivities away from singularity (each Newton iteration
+/// re-evaluates the residual, so an inexact step only costs speed, never accuracy).
 ///
 /// Returns `Err(ratio)` when |det| is below 1e-12 of Hadamard's bound (the product of the row
 /// norms), a scale-free sign of a singular matrix.
 #[inline(always)]
-pub(crate) fn solve4(a: [[f64; 4]; 4], b: [f64; 4]) -> Result<[f64; 4], f64> {
+pub(crate) fn inverse4(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f64> {
     let [
         [a00, a01, a02, a03],
         [a10, a11, a12, a13],
         [a20, a21, a22, a23],
         [a30, a31, a32, a33],
-    ] = a;
+    ] = *a;
     let s0 = a00 * a11 - a10 * a01;
     let s1 = a00 * a12 - a10 * a02;
     let s2 = a00 * a13 - a10 * a03;
@@ -644,36 +695,46 @@ pub(crate) fn solve4(a: [[f64; 4]; 4], b: [f64; 4]) -> Result<[f64; 4], f64> {
     if !(ratio > 1e-12) {
         return Err(if ratio.is_finite() { ratio } else { 0.0 });
     }
+    let d = 1.0 / det;
     let inv = [
         [
-            a11 * c5 - a12 * c4 + a13 * c3,
-            -a01 * c5 + a02 * c4 - a03 * c3,
-            a31 * s5 - a32 * s4 + a33 * s3,
-            -a21 * s5 + a22 * s4 - a23 * s3,
+            d * (a11 * c5 - a12 * c4 + a13 * c3),
+            d * (-a01 * c5 + a02 * c4 - a03 * c3),
+            d * (a31 * s5 - a32 * s4 + a33 * s3),
+            d * (-a21 * s5 + a22 * s4 - a23 * s3),
         ],
         [
-            -a10 * c5 + a12 * c2 - a13 * c1,
-            a00 * c5 - a02 * c2 + a03 * c1,
-            -a30 * s5 + a32 * s2 - a33 * s1,
-            a20 * s5 - a22 * s2 + a23 * s1,
+            d * (-a10 * c5 + a12 * c2 - a13 * c1),
+            d * (a00 * c5 - a02 * c2 + a03 * c1),
+            d * (-a30 * s5 + a32 * s2 - a33 * s1),
+            d * (a20 * s5 - a22 * s2 + a23 * s1),
         ],
         [
-            a10 * c4 - a11 * c2 + a13 * c0,
-            -a00 * c4 + a01 * c2 - a03 * c0,
-            a30 * s4 - a31 * s2 + a33 * s0,
-            -a20 * s4 + a21 * s2 - a23 * s0,
+            d * (a10 * c4 - a11 * c2 + a13 * c0),
+            d * (-a00 * c4 + a01 * c2 - a03 * c0),
+            d * (a30 * s4 - a31 * s2 + a33 * s0),
+            d * (-a20 * s4 + a21 * s2 - a23 * s0),
         ],
         [
-            -a10 * c3 + a11 * c1 - a12 * c0,
-            a00 * c3 - a01 * c1 + a02 * c0,
-            -a30 * s3 + a31 * s1 - a32 * s0,
-            a20 * s3 - a21 * s1 + a22 * s0,
+            d * (-a10 * c3 + a11 * c1 - a12 * c0),
+            d * (a00 * c3 - a01 * c1 + a02 * c0),
+            d * (-a30 * s3 + a31 * s1 - a32 * s0),
+            d * (a20 * s3 - a21 * s1 + a22 * s0),
         ],
     ];
-    let inv_det = 1.0 / det;
-    Ok(std::array::from_fn(|r| {
-        inv_det * (inv[r][0] * b[0] + inv[r][1] * b[1] + inv[r][2] * b[2] + inv[r][3] * b[3])
-    }))
+    Ok((inv, det))
+}
+
+/// Solves a 4 x 4 system through [`inverse4`]; returns the solution and the determinant.
+#[inline(always)]
+pub(crate) fn solve4(a: [[f64; 4]; 4], b: [f64; 4]) -> Result<([f64; 4], f64), f64> {
+    let (inv, det) = inverse4(&a)?;
+    Ok((
+        std::array::from_fn(|r| {
+            inv[r][0] * b[0] + inv[r][1] * b[1] + inv[r][2] * b[2] + inv[r][3] * b[3]
+        }),
+        det,
+    ))
 }
 
 #[cfg(test)]
@@ -689,7 +750,7 @@ mod tests {
             [-1.0, 3.0, 1.0, -6.0],
         ];
         let b = [1.0, -2.0, 3.0, 0.5];
-        let x = solve4(a, b).unwrap();
+        let (x, _) = solve4(a, b).unwrap();
         let m = Matrix4::from_fn(|r, c| a[r][c]);
         let expected = m.lu().solve(&Vector4::from(b)).unwrap();
         for k in 0..4 {

@@ -1,0 +1,381 @@
+//! Line-oriented tokenizer shared by every text reader of the crate.
+//!
+//! Measurement files come from spreadsheets, controllers and tracker software, so the reader
+//! is written by hand rather than on top of `csv`: it has to split on runs of whitespace,
+//! skip multi-character comment prefixes such as `//` and keep the 1-based line of every
+//! record for the error messages.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use super::Delimiter;
+use crate::IdentifyError;
+
+/// One non-blank, non-comment line cut into trimmed cells.
+#[derive(Debug, Clone)]
+pub(crate) struct Record {
+    /// 1-based line in the source.
+    pub line: usize,
+    /// The cells, trimmed of surrounding whitespace and of enclosing double quotes.
+    pub cells: Vec<String>,
+}
+
+/// Reads a whole file as UTF-8 text.
+pub(crate) fn read_text(path: &Path) -> Result<String, IdentifyError> {
+    let source = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| IdentifyError::Io {
+        path: source.clone(),
+        message: e.to_string(),
+    })?;
+    decode(bytes, &source)
+}
+
+/// UTF-8 decoding that reports the line of the first invalid byte.
+pub(crate) fn decode(bytes: Vec<u8>, source: &str) -> Result<String, IdentifyError> {
+    match String::from_utf8(bytes) {
+        Ok(text) => Ok(text),
+        Err(e) => {
+            let valid = e.utf8_error().valid_up_to();
+            let bytes = e.into_bytes();
+            let line = 1 + bytes[..valid].iter().filter(|&&b| b == b'\n').count();
+            Err(IdentifyError::Parse {
+                path: source.to_string(),
+                line,
+                message: format!(
+                    "invalid UTF-8 at byte {valid}: save the file as UTF-8 (or plain ASCII)"
+                ),
+            })
+        }
+    }
+}
+
+/// Cuts `text` into records, skipping blank lines and lines whose first non-blank characters
+/// are `comment`. Only a whole line can be a comment: a `#` inside a row is data.
+///
+/// With a character delimiter a cell may be enclosed in double quotes (then it may contain the
+/// delimiter, and `""` stands for one quote); with [`Delimiter::Whitespace`] quotes are plain
+/// characters.
+pub(crate) fn records(
+    text: &str,
+    source: &str,
+    delimiter: Delimiter,
+    comment: Option<&str>,
+) -> Result<Vec<Record>, IdentifyError> {
+    // Spreadsheet exports on Windows often start with a byte-order mark, which would otherwise
+    // glue itself to the first column name.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut out = Vec::new();
+    for (index, raw) in text.lines().enumerate() {
+        let line = index + 1;
+        let content = raw.strip_suffix('\r').unwrap_or(raw);
+        let start = content.trim_start();
+        if start.is_empty() || comment.is_some_and(|c| start.starts_with(c)) {
+            continue;
+        }
+        let cells = match delimiter {
+            Delimiter::Whitespace => content.split_whitespace().map(str::to_string).collect(),
+            Delimiter::Comma => split_quoted(content, ',', source, line)?,
+            Delimiter::Semicolon => split_quoted(content, ';', source, line)?,
+            Delimiter::Tab => split_quoted(content, '\t', source, line)?,
+        };
+        out.push(Record { line, cells });
+    }
+    Ok(out)
+}
+
+fn split_quoted(
+    content: &str,
+    delimiter: char,
+    source: &str,
+    line: usize,
+) -> Result<Vec<String>, IdentifyError> {
+    let mut cells = Vec::new();
+    let mut chars = content.chars().peekable();
+    loop {
+        // Leading blanks before an opening quote are layout, not content.
+        while chars
+            .peek()
+            .is_some_and(|&c| c != delimiter && c.is_whitespace())
+        {
+            chars.next();
+        }
+        let mut cell = String::new();
+        if chars.peek() == Some(&'"') {
+            chars.next();
+            loop {
+                match chars.next() {
+                    None => {
+                        return Err(IdentifyError::Parse {
+                            path: source.to_string(),
+                            line,
+                            message: format!(
+                                "cell {} opens a double quote that is not closed on this line",
+                                cells.len() + 1
+                            ),
+                        });
+                    }
+                    Some('"') if chars.peek() == Some(&'"') => {
+                        chars.next();
+                        cell.push('"');
+                    }
+                    Some('"') => break,
+                    Some(c) => cell.push(c),
+                }
+            }
+            while chars
+                .peek()
+                .is_some_and(|&c| c != delimiter && c.is_whitespace())
+            {
+                chars.next();
+            }
+            match chars.next() {
+                None => {
+                    cells.push(cell);
+                    return Ok(cells);
+                }
+                Some(c) if c == delimiter => cells.push(cell),
+                Some(c) => {
+                    return Err(IdentifyError::Parse {
+                        path: source.to_string(),
+                        line,
+                        message: format!(
+                            "cell {}: `{c}` after the closing double quote (expected the delimiter)",
+                            cells.len() + 1
+                        ),
+                    });
+                }
+            }
+        } else {
+            let mut ended = true;
+            for c in chars.by_ref() {
+                if c == delimiter {
+                    ended = false;
+                    break;
+                }
+                cell.push(c);
+            }
+            cells.push(cell.trim().to_string());
+            if ended {
+                return Ok(cells);
+            }
+        }
+    }
+}
+
+/// How a configured column is addressed: by its header name or by a 0-based position.
+#[derive(Debug, Clone)]
+pub(crate) struct Column {
+    /// Index of the cell in a record.
+    pub index: usize,
+    /// How to name the column in messages: "column `x`" or "column 3 (0-based)".
+    pub label: String,
+}
+
+/// The header record of a file, for looking columns up by name.
+pub(crate) struct Header<'a> {
+    record: &'a Record,
+    source: &'a str,
+}
+
+impl<'a> Header<'a> {
+    pub fn new(record: &'a Record, source: &'a str) -> Self {
+        Self { record, source }
+    }
+
+    pub fn line(&self) -> usize {
+        self.record.line
+    }
+
+    pub fn width(&self) -> usize {
+        self.record.cells.len()
+    }
+
+    pub fn name(&self, index: usize) -> Option<&str> {
+        self.record.cells.get(index).map(String::as_str)
+    }
+
+    /// The column called `name` (trimmed, ASCII case-insensitive), if any; two columns with that
+    /// name is an error because either choice could be the wrong one.
+    pub fn find(&self, name: &str) -> Result<Option<Column>, IdentifyError> {
+        let wanted = name.trim();
+        let mut hits = self
+            .record
+            .cells
+            .iter()
+            .enumerate()
+            .filter(|(_, cell)| cell.eq_ignore_ascii_case(wanted))
+            .map(|(i, _)| i);
+        let Some(first) = hits.next() else {
+            return Ok(None);
+        };
+        if let Some(second) = hits.next() {
+            return Err(IdentifyError::Parse {
+                path: self.source.to_string(),
+                line: self.record.line,
+                message: format!(
+                    "column `{wanted}` appears twice in the header (cells {} and {})",
+                    first + 1,
+                    second + 1
+                ),
+            });
+        }
+        Ok(Some(Column {
+            index: first,
+            label: format!("column `{}`", self.record.cells[first]),
+        }))
+    }
+
+    /// The column called `name`, or [`IdentifyError::MissingColumn`] listing those found.
+    pub fn require(&self, name: &str) -> Result<Column, IdentifyError> {
+        self.find(name)?
+            .ok_or_else(|| IdentifyError::MissingColumn {
+                path: self.source.to_string(),
+                line: self.record.line,
+                column: name.trim().to_string(),
+                found: self
+                    .record
+                    .cells
+                    .iter()
+                    .map(|c| format!("`{c}`"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
+    }
+}
+
+/// Refuses two configured roles that resolve to the same cell: a column map such as
+/// `x = "X", y = "x"` would otherwise read one coordinate twice without any complaint.
+pub(crate) fn check_distinct(
+    columns: &[(&str, &Column)],
+    source: &str,
+    line: usize,
+) -> Result<(), IdentifyError> {
+    let mut seen: HashMap<usize, &str> = HashMap::new();
+    for (role, column) in columns {
+        if let Some(other) = seen.insert(column.index, role) {
+            return Err(IdentifyError::Parse {
+                path: source.to_string(),
+                line,
+                message: format!("{} is mapped to both `{other}` and `{role}`", column.label),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The cell of `column` in `record`, or a short-row error naming the column.
+pub(crate) fn cell<'r>(
+    record: &'r Record,
+    column: &Column,
+    source: &str,
+) -> Result<&'r str, IdentifyError> {
+    record
+        .cells
+        .get(column.index)
+        .map(String::as_str)
+        .ok_or_else(|| IdentifyError::Parse {
+            path: source.to_string(),
+            line: record.line,
+            message: format!(
+                "short row: {} cells, so {} (cell {}) is missing",
+                record.cells.len(),
+                column.label,
+                column.index + 1
+            ),
+        })
+}
+
+/// Parses a finite number. With `decimal_comma` the cell must use `,` as the decimal
+/// separator and may not contain `.`: a `.` there is a thousands separator or a wrong
+/// setting, and guessing would silently scale values by 1000.
+pub(crate) fn number(
+    text: &str,
+    decimal_comma: bool,
+    column: &str,
+    source: &str,
+    line: usize,
+) -> Result<f64, IdentifyError> {
+    let fail = |message: String| IdentifyError::Parse {
+        path: source.to_string(),
+        line,
+        message,
+    };
+    if text.is_empty() {
+        return Err(fail(format!("{column} is empty")));
+    }
+    let normalized = if decimal_comma {
+        if text.contains('.') {
+            return Err(fail(format!(
+                "{column}: `{text}` contains `.` but the format uses a decimal comma \
+                 (thousands separators are not supported)"
+            )));
+        }
+        text.replace(',', ".")
+    } else {
+        if text.contains(',') {
+            return Err(fail(format!(
+                "{column}: `{text}` is not a number (a decimal comma? then set decimal_comma)"
+            )));
+        }
+        text.to_string()
+    };
+    let value: f64 = normalized
+        .parse()
+        .map_err(|_| fail(format!("{column}: `{text}` is not a number")))?;
+    if !value.is_finite() {
+        return Err(fail(format!("{column}: `{text}` is not a finite number")));
+    }
+    Ok(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cells(text: &str, delimiter: Delimiter) -> Vec<String> {
+        match records(text, "t", delimiter, None) {
+            Ok(r) if r.len() == 1 => r[0].cells.clone(),
+            other => panic!("expected one record, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn quoted_cells_keep_delimiters_and_escaped_quotes() {
+        assert_eq!(
+            cells(r#" "a,b" , "say ""hi""",plain ,"#, Delimiter::Comma),
+            vec!["a,b", r#"say "hi""#, "plain", ""]
+        );
+    }
+
+    #[test]
+    fn unclosed_quote_names_the_cell() {
+        let err = records("1,\"oops\n", "t", Delimiter::Comma, None).unwrap_err();
+        assert!(
+            matches!(&err, IdentifyError::Parse { line: 1, message, .. } if message.contains("cell 2")),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn comment_prefix_must_start_the_line() {
+        let r = records("  // c\n1 // 2\n\n", "t", Delimiter::Whitespace, Some("//")).unwrap();
+        assert_eq!(r.len(), 1);
+        assert_eq!((r[0].line, r[0].cells.len()), (2, 3));
+    }
+
+    #[test]
+    fn invalid_utf8_reports_its_line() {
+        let err = decode(b"a\nb\n\xff\n".to_vec(), "f.csv").unwrap_err();
+        assert!(matches!(err, IdentifyError::Parse { line: 3, .. }), "{err}");
+    }
+
+    #[test]
+    fn numbers_refuse_mixed_separators_and_non_finite_values() {
+        assert_eq!(number("-0,5", true, "x", "t", 1).unwrap(), -0.5);
+        assert!(number("1.000,5", true, "x", "t", 1).is_err());
+        assert!(number("0,5", false, "x", "t", 1).is_err());
+        assert!(number("inf", false, "x", "t", 1).is_err());
+        assert!(number("1e999", false, "x", "t", 1).is_err());
+        assert!(number("", false, "x", "t", 1).is_err());
+    }
+}

@@ -1,0 +1,254 @@
+//! Rigid registration of two point sets (paper eq. 22-25).
+//!
+//! The tracker measures B'0 in its own frame, whose placement relative to the robot base R0 is
+//! unknown: it is the rigid transform x_tracker = R(phi, gamma, psi) x_base + origin with
+//! R = Rz(phi) Ry(gamma) Rx(psi). Given the same points in both frames, the transform that
+//! minimises sum |R from_i + t - to_i|^2 has a closed form (Kabsch, Horn): with both sets
+//! centred on their centroids and H = sum from_i to_i^T = U S V^T,
+//!
+//! R = V diag(1, 1, d) U^T,  d = sign det(V U^T),  t = mean(to) - R mean(from).
+//!
+//! The factor d is the reflection fix: without it, noisy or mirrored data can give an
+//! orthogonal matrix of determinant -1, which no rigid motion of a tracker can produce.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::IdentifyError;
+
+/// Points whose spread off their best line is below this fraction of their extent are treated
+/// as collinear: the rotation about that line is then undetermined.
+const COLLINEAR_TOLERANCE: f64 = 1e-9;
+
+/// A rigid transform p -> R p + t that maps points of a `from` frame into a `to` frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidTransform {
+    /// The rotation R (orthonormal, determinant +1).
+    pub rotation: Matrix3<f64>,
+    /// The translation t (mm): the origin of the `from` frame seen in the `to` frame.
+    pub translation: Vector3<f64>,
+}
+
+impl Default for RigidTransform {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl RigidTransform {
+    /// The transform that changes nothing.
+    pub fn identity() -> Self {
+        Self {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+        }
+    }
+
+    /// R p + t.
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        let q = self.rotation * Vector3::from(p) + self.translation;
+        [q.x, q.y, q.z]
+    }
+
+    /// The transform from `to` back to `from`: p -> R^T (p - t).
+    pub fn inverse(&self) -> Self {
+        let rt = self.rotation.transpose();
+        Self {
+            rotation: rt,
+            translation: -(rt * self.translation),
+        }
+    }
+
+    /// The transform of eq. 23: R = Rz(phi) Ry(gamma) Rx(psi) (angles in rad), t = `origin` (mm).
+    pub fn from_euler_zyx(phi: f64, gamma: f64, psi: f64, origin: [f64; 3]) -> Self {
+        Self {
+            rotation: rz(phi) * ry(gamma) * rx(psi),
+            translation: Vector3::from(origin),
+        }
+    }
+
+    /// The angles (phi, gamma, psi) of [`RigidTransform::from_euler_zyx`], with phi and psi in
+    /// [-pi, pi] and gamma in [-pi/2, pi/2].
+    ///
+    /// At gamma = +-pi/2 only phi - psi (or phi + psi) is defined; psi is then set to 0 and phi
+    /// carries the whole rotation about z, so the angles always rebuild the same rotation.
+    pub fn euler_zyx(&self) -> (f64, f64, f64) {
+        let r = &self.rotation;
+        let cos_gamma = r[(2, 1)].hypot(r[(2, 2)]);
+        let gamma = (-r[(2, 0)]).atan2(cos_gamma);
+        let psi = if cos_gamma < 1e-12 {
+            0.0
+        } else {
+            r[(2, 1)].atan2(r[(2, 2)])
+        };
+        // Taking phi from R Rx(psi)^T Ry(gamma)^T = Rz(phi), rather than from the first column
+        // of R, keeps phi consistent with the psi chosen near the singularity.
+        let m = r * rx(psi).transpose() * ry(gamma).transpose();
+        let phi = m[(1, 0)].atan2(m[(0, 0)]);
+        (phi, gamma, psi)
+    }
+}
+
+fn rz(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+fn ry(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+}
+
+fn rx(a: f64) -> Matrix3<f64> {
+    let (s, c) = a.sin_cos();
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+}
+
+/// The best rigid transform between two point sets and how well it fits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// Maps `from` into `to`.
+    pub transform: RigidTransform,
+    /// |R from_i + t - to_i| (mm), per point.
+    pub residuals_mm: Vec<f64>,
+    /// Root mean square of the residuals (mm).
+    pub rms_mm: f64,
+    /// Mean of the residuals (mm).
+    pub mean_mm: f64,
+    /// Largest residual (mm).
+    pub max_mm: f64,
+}
+
+/// The rigid transform minimising sum |R from_i + t - to_i|^2 (closed form, see the module
+/// documentation), with its residuals.
+///
+/// Errors ([`IdentifyError::Invalid`]): sets of different lengths, fewer than 3 points, a
+/// non-finite coordinate (naming the set and the index), a set whose points are all collinear
+/// or coincident (the rotation would not be unique), or an SVD that does not converge.
+pub fn register_points(from: &[[f64; 3]], to: &[[f64; 3]]) -> Result<Registration, IdentifyError> {
+    if from.len() != to.len() {
+        return Err(IdentifyError::Invalid(format!(
+            "registration needs point sets of equal length: {} `from` points, {} `to` points",
+            from.len(),
+            to.len()
+        )));
+    }
+    if from.len() < 3 {
+        return Err(IdentifyError::Invalid(format!(
+            "registration needs at least 3 non-collinear points; {} given",
+            from.len()
+        )));
+    }
+    check_finite(from, "from")?;
+    check_finite(to, "to")?;
+    let from_centroid = centroid(from);
+    let to_centroid = centroid(to);
+    check_not_collinear(from, &from_centroid, "from")?;
+    check_not_collinear(to, &to_centroid, "to")?;
+
+    let mut h = Matrix3::<f64>::zeros();
+    for (p, q) in from.iter().zip(to) {
+        h += (Vector3::from(*p) - from_centroid) * (Vector3::from(*q) - to_centroid).transpose();
+    }
+    if !h.iter().all(|v| v.is_finite()) {
+        return Err(IdentifyError::Invalid(
+            "registration: the cross-covariance overflows (coordinates too large)".into(),
+        ));
+    }
+    // faer's SVD rather than nalgebra's: for 3x3 matrices nalgebra goes through the eigenvectors
+    // of H^T H, which squares the condition number and costs digits on nearly planar sets.
+    let svd = faer::Mat::<f64>::from_fn(3, 3, |i, j| h[(i, j)])
+        .svd()
+        .map_err(|e| IdentifyError::Invalid(format!("registration: SVD failed ({e:?})")))?;
+    let u = Matrix3::from_fn(|i, j| svd.U()[(i, j)]);
+    let mut v = Matrix3::from_fn(|i, j| svd.V()[(i, j)]);
+    if (v * u.transpose()).determinant() < 0.0 {
+        // faer sorts the singular values in nonincreasing order, so column 2 belongs to the
+        // smallest one: flipping it costs the least fit.
+        v.set_column(2, &(-v.column(2)));
+    }
+    let rotation = v * u.transpose();
+    let translation = to_centroid - rotation * from_centroid;
+    let transform = RigidTransform {
+        rotation,
+        translation,
+    };
+
+    let residuals_mm: Vec<f64> = from
+        .iter()
+        .zip(to)
+        .map(|(p, q)| (Vector3::from(transform.apply(*p)) - Vector3::from(*q)).norm())
+        .collect();
+    let n = residuals_mm.len() as f64;
+    let rms_mm = (residuals_mm.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+    let mean_mm = residuals_mm.iter().sum::<f64>() / n;
+    let max_mm = residuals_mm.iter().copied().fold(0.0, f64::max);
+    Ok(Registration {
+        transform,
+        residuals_mm,
+        rms_mm,
+        mean_mm,
+        max_mm,
+    })
+}
+
+fn check_finite(points: &[[f64; 3]], name: &str) -> Result<(), IdentifyError> {
+    match points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        Some(i) => Err(IdentifyError::Invalid(format!(
+            "registration: `{name}` point {i} has a non-finite coordinate {:?}",
+            points[i]
+        ))),
+        None => Ok(()),
+    }
+}
+
+fn centroid(points: &[[f64; 3]]) -> Vector3<f64> {
+    points
+        .iter()
+        .fold(Vector3::zeros(), |s, p| s + Vector3::from(*p))
+        / points.len() as f64
+}
+
+/// Collinear points all lie on the line through their centroid and their farthest point, so
+/// measuring the distances to that line decides.
+fn check_not_collinear(
+    points: &[[f64; 3]],
+    centroid: &Vector3<f64>,
+    name: &str,
+) -> Result<(), IdentifyError> {
+    let centred: Vec<Vector3<f64>> = points
+        .iter()
+        .map(|p| Vector3::from(*p) - centroid)
+        .collect();
+    let far = centred
+        .iter()
+        .copied()
+        .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+        .unwrap_or_else(Vector3::zeros);
+    let extent = far.norm();
+    if !extent.is_finite() {
+        return Err(IdentifyError::Invalid(format!(
+            "registration: the `{name}` coordinates overflow (too large to square)"
+        )));
+    }
+    let off_line = if extent > 0.0 {
+        let axis = far / extent;
+        centred
+            .iter()
+            .map(|c| (c - axis * c.dot(&axis)).norm())
+            .fold(0.0, f64::max)
+    } else {
+        0.0
+    };
+    if extent == 0.0 || off_line <= COLLINEAR_TOLERANCE * extent {
+        return Err(IdentifyError::Invalid(format!(
+            "registration: the `{name}` points are {} (extent {extent:.3e} mm, largest distance \
+             off their line {off_line:.3e} mm); at least 3 non-collinear points are needed",
+            if extent == 0.0 {
+                "all the same point"
+            } else {
+                "collinear"
+            }
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,784 @@
+//! Levenberg-Marquardt nonlinear least squares in the MINPACK `lmder` tradition (Moré 1978).
+//!
+//! The outer iteration, the column scaling, the trust-region updates and the termination tests
+//! follow MINPACK's `lmder` line by line; the differences are deliberate and listed here:
+//!
+//! * **Step computation.** Each Jacobian is compressed to an n x n factor (Householder QR of `J`,
+//!   or `J^T J` for tall Jacobians) and then to the SVD of the column-scaled factor `R D^-1`
+//!   (see [`factor`]). The LM subproblem is solved in closed form in that basis with MINPACK's
+//!   safeguarded Newton iteration on lambda (see [`lmpar`]). Singular values below
+//!   `rank_rcond * s_max` are truncated, which makes every step minimum-norm (in the `D` norm)
+//!   within the identifiable subspace: unidentifiable parameter combinations keep their starting
+//!   values instead of drifting, which MINPACK's column-pivoted QR does not guarantee.
+//! * **Actual reduction.** `||r||^2 - ||r_new||^2` is evaluated as
+//!   `sum (r_i - r_new_i)(r_i + r_new_i)` with compensated summation instead of
+//!   `1 - (||r_new|| / ||r||)^2`. The latter cannot see a reduction below `eps ||r||^2`, i.e. it
+//!   stops resolving x at `||J dx|| ~ sqrt(eps) ||r||` on large-residual problems; the product
+//!   form resolves it at `||J dx|| ~ eps ||r||`, which is what lets the solver land on the
+//!   least-squares optimum to full precision. Sums of squares are likewise compensated, so the
+//!   reported costs are accurate to a few ulps independently of m, and a step is never accepted
+//!   while the computed sum of squares went up (so `cost_history` is non-increasing).
+//! * **Failed evaluations.** A trial point where the problem cannot be evaluated (or returns a
+//!   non-finite sum of squares) is rejected and the radius shrinks to a quarter of the failed
+//!   step's length, so the same point is never tried twice (MINPACK's update for a cost increase
+//!   can leave the radius above a small Gauss-Newton step and retry it). The run ends with
+//!   [`Termination::NoProgress`] when the radius collapses during such a streak.
+//! * **Iteration limit.** `max_iterations` bounds Jacobian evaluations (MINPACK bounds function
+//!   evaluations); the inner loop always terminates because every rejection at least halves the
+//!   radius.
+//! * **Stringent tolerances.** MINPACK's "tolerance too small" outcomes (info 6, 7, 8) mean the
+//!   corresponding criterion was met at machine precision and are reported as `Ftol`, `Xtol` and
+//!   `Gtol`.
+
+mod factor;
+mod lmpar;
+
+use faer::{Mat, MatRef};
+use std::fmt;
+
+use factor::{Compressor, Route, Spectrum};
+
+/// Returned by a problem when it cannot be evaluated at x (e.g. a forward kinematics failure).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EvaluationFailed;
+
+impl fmt::Display for EvaluationFailed {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("the model could not be evaluated at this point")
+    }
+}
+
+impl std::error::Error for EvaluationFailed {}
+
+/// A nonlinear least-squares problem: minimise `sum_i r_i(x)^2`.
+pub trait LeastSquaresProblem {
+    /// Number of residuals m.
+    fn residual_count(&self) -> usize;
+    /// Number of unknowns n.
+    fn parameter_count(&self) -> usize;
+    /// r(x) into `residuals` (length m). Err when the model cannot be evaluated at x: the solver
+    /// treats that trial point like one that increased the cost (the trust region shrinks); it
+    /// never aborts the run.
+    fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed>;
+    /// The Jacobian dr/dx (m x n) at x, into `jacobian`. It is only called at an x where
+    /// `residuals` was the last successful call, so a problem may reuse state cached by that
+    /// call. The solver zeroes `jacobian` before the call, so only nonzero entries need writing.
+    fn jacobian(
+        &mut self,
+        x: &[f64],
+        jacobian: faer::MatMut<'_, f64>,
+    ) -> Result<(), EvaluationFailed>;
+}
+
+/// Tolerances and limits of [`levenberg_marquardt`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LmOptions {
+    /// Stop when both the actual and the predicted relative reduction of the sum of squares are
+    /// at most `ftol` (MINPACK meaning). Default 1e-12.
+    pub ftol: f64,
+    /// Stop when the trust region radius is at most `xtol * ||D x||`, i.e. the relative change
+    /// of the scaled x is at most about `xtol` (MINPACK meaning). Default 1e-12.
+    pub xtol: f64,
+    /// Stop when the largest cosine between the residual vector and a Jacobian column is at most
+    /// `gtol` (MINPACK meaning). Default 0.0, which only fires for an exactly zero gradient.
+    pub gtol: f64,
+    /// Maximum number of outer iterations, i.e. Jacobian evaluations. Default 200.
+    pub max_iterations: usize,
+    /// MINPACK `factor`: the initial trust region radius is `step_bound * ||D x0||`, or
+    /// `step_bound` when that is zero. Default 100.
+    pub step_bound: f64,
+    /// Singular values of the column-scaled Jacobian below `rank_rcond * sigma_max` count as
+    /// zero; their directions are left out of every step. Must lie in [0, 1). Default 1e-10.
+    pub rank_rcond: f64,
+    /// If false and the scaled Jacobian at x0 is rank deficient, the run stops with
+    /// [`Termination::RankDeficient`] before any step. If true, steps are minimum-norm in the
+    /// identifiable subspace (truncated SVD). Steps at later iterates are truncated the same way
+    /// in both cases. Default false.
+    pub allow_rank_deficient: bool,
+}
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        Self {
+            ftol: 1e-12,
+            xtol: 1e-12,
+            gtol: 0.0,
+            max_iterations: 200,
+            step_bound: 100.0,
+            rank_rcond: 1e-10,
+            allow_rank_deficient: false,
+        }
+    }
+}
+
+impl LmOptions {
+    fn validate(&self) {
+        for (name, value) in [("ftol", self.ftol), ("xtol", self.xtol), ("gtol", self.gtol)] {
+            assert!(
+                value.is_finite() && value >= 0.0,
+                "LmOptions::{name} must be finite and non-negative, got {value}"
+            );
+        }
+        assert!(
+            self.step_bound.is_finite() && self.step_bound > 0.0,
+            "LmOptions::step_bound must be finite and positive, got {}",
+            self.step_bound
+        );
+        assert!(
+            (0.0..1.0).contains(&self.rank_rcond),
+            "LmOptions::rank_rcond must lie in [0, 1), got {}",
+            self.rank_rcond
+        );
+    }
+}
+
+/// Why a run stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Termination {
+    /// Actual and predicted relative reductions of the sum of squares are at most `ftol`.
+    Ftol,
+    /// The relative change of the scaled x is at most `xtol`.
+    Xtol,
+    /// Both the `ftol` and the `xtol` tests passed.
+    FtolAndXtol,
+    /// The residual vector is orthogonal to the Jacobian columns to within `gtol`.
+    Gtol,
+    /// `max_iterations` Jacobian evaluations were used.
+    MaxIterations,
+    /// residuals failed at x0: nothing could be done
+    InitialEvaluationFailed,
+    /// the Jacobian failed at an accepted point
+    JacobianEvaluationFailed,
+    /// the trust region shrank to nothing without finding a decrease (e.g. every trial point
+    /// failed to evaluate)
+    NoProgress,
+    /// the scaled Jacobian at x0 is rank deficient and allow_rank_deficient is false
+    RankDeficient {
+        /// Numerical rank of the scaled Jacobian at x0.
+        rank: usize,
+    },
+    /// exact zero residual
+    ZeroResidual,
+}
+
+impl Termination {
+    /// Whether the run ended at a point that satisfies a convergence test.
+    pub fn converged(&self) -> bool {
+        matches!(
+            self,
+            Self::Ftol | Self::Xtol | Self::FtolAndXtol | Self::Gtol | Self::ZeroResidual
+        )
+    }
+
+    /// A one-line human-readable explanation (the rank of [`Termination::RankDeficient`] is
+    /// included by the `Display` implementation).
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Self::Ftol => "relative reduction of the sum of squares is at most ftol",
+            Self::Xtol => "relative change of the scaled parameters is at most xtol",
+            Self::FtolAndXtol => {
+                "relative reduction of the sum of squares is at most ftol and relative change \
+                 of the scaled parameters is at most xtol"
+            }
+            Self::Gtol => "residuals are orthogonal to the Jacobian columns to within gtol",
+            Self::MaxIterations => "maximum number of iterations reached",
+            Self::InitialEvaluationFailed => "the residuals could not be evaluated at x0",
+            Self::JacobianEvaluationFailed => {
+                "the Jacobian could not be evaluated (or was not finite) at an accepted point"
+            }
+            Self::NoProgress => {
+                "the trust region collapsed without finding a point that decreases the cost"
+            }
+            Self::RankDeficient { .. } => "the scaled Jacobian at x0 is rank deficient",
+            Self::ZeroResidual => "the residuals are exactly zero",
+        }
+    }
+}
+
+impl fmt::Display for Termination {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::RankDeficient { rank } => write!(f, "{} (rank {rank})", self.describe()),
+            _ => f.write_str(self.describe()),
+        }
+    }
+}
+
+/// Statistics of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LmReport {
+    /// Why the run stopped.
+    pub termination: Termination,
+    /// Jacobian evaluations (each at an accepted point).
+    pub iterations: usize,
+    /// Calls to [`LeastSquaresProblem::residuals`], including the one at x0.
+    pub residual_evaluations: usize,
+    /// Trial points where `residuals()` returned Err.
+    pub failed_evaluations: usize,
+    /// Trial points that were not accepted: every failed evaluation, every cost increase, and
+    /// decreases too small compared with the model's prediction (ratio below 1e-4).
+    pub rejected_steps: usize,
+    /// Sum of squares at x0 and after every accepted step (empty if x0 failed).
+    pub cost_history: Vec<f64>,
+    /// Sum of squares at x0 (NaN if x0 could not be evaluated).
+    pub initial_sum_of_squares: f64,
+    /// Sum of squares at the returned x (NaN if x0 could not be evaluated).
+    pub final_sum_of_squares: f64,
+    /// Numerical rank of the scaled Jacobian at the last point where the Jacobian was evaluated
+    /// (0 if it never was).
+    pub rank: usize,
+}
+
+/// The outcome of [`levenberg_marquardt`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LmResult {
+    /// The best point found (the last accepted iterate; x0 if no step was accepted).
+    pub x: Vec<f64>,
+    /// The residuals at `x` (NaN if x0 could not be evaluated).
+    pub residuals: Vec<f64>,
+    /// Statistics and the reason for stopping.
+    pub report: LmReport,
+}
+
+/// How the Jacobians of the last run were compressed (see the `factor` module documentation).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FactorizationCounts {
+    /// Jacobians compressed by Householder QR because `m <= 8 n`.
+    pub qr: usize,
+    /// Jacobians compressed through `J^T J` (`m > 8 n`).
+    pub gram: usize,
+    /// Jacobians with `m > 8 n` whose Gram spectrum was too ill-conditioned to be trusted and
+    /// that were compressed by QR instead.
+    pub gram_rejected: usize,
+}
+
+/// Every buffer a run needs, for one problem shape. Reusing a workspace across runs of the same
+/// shape (e.g. one per thread) avoids all allocation except the returned vectors.
+#[derive(Debug)]
+pub struct LmWorkspace {
+    m: usize,
+    n: usize,
+    x: Vec<f64>,
+    x_trial: Vec<f64>,
+    residuals: Vec<f64>,
+    residuals_trial: Vec<f64>,
+    jacobian: Mat<f64>,
+    column_norms: Vec<f64>,
+    diag: Vec<f64>,
+    gradient: Vec<f64>,
+    step: Vec<f64>,
+    spectral_step: Vec<f64>,
+    spectrum: Spectrum,
+    compressor: Compressor,
+    counts: FactorizationCounts,
+}
+
+impl LmWorkspace {
+    /// Allocates the buffers for problems with `residual_count` residuals and
+    /// `parameter_count` unknowns.
+    pub fn new(residual_count: usize, parameter_count: usize) -> Self {
+        let (m, n) = (residual_count, parameter_count);
+        Self {
+            m,
+            n,
+            x: vec![0.0; n],
+            x_trial: vec![0.0; n],
+            residuals: vec![0.0; m],
+            residuals_trial: vec![0.0; m],
+            jacobian: Mat::zeros(m, n),
+            column_norms: vec![0.0; n],
+            diag: vec![0.0; n],
+            gradient: vec![0.0; n],
+            step: vec![0.0; n],
+            spectral_step: vec![0.0; n],
+            spectrum: Spectrum::new(n),
+            compressor: Compressor::new(m, n),
+            counts: FactorizationCounts::default(),
+        }
+    }
+
+    /// The `(residual_count, parameter_count)` this workspace is sized for.
+    pub fn shape(&self) -> (usize, usize) {
+        debug_assert_eq!(self.compressor.shape(), (self.m, self.n));
+        (self.m, self.n)
+    }
+
+    /// How the Jacobians of the most recent run with this workspace were compressed.
+    pub fn last_run_factorizations(&self) -> FactorizationCounts {
+        self.counts
+    }
+}
+
+/// Minimises `||r(x)||^2` from `x0`; see the module documentation for the algorithm.
+///
+/// Allocates an [`LmWorkspace`] for the call; use [`levenberg_marquardt_with_workspace`] to
+/// reuse one.
+///
+/// # Panics
+/// If `x0.len()` differs from the problem's parameter count, if the problem has no residuals or
+/// no parameters, or if an option is out of range (negative or NaN tolerances, non-positive
+/// `step_bound`, `rank_rcond` outside [0, 1)).
+#[must_use]
+pub fn levenberg_marquardt<P: LeastSquaresProblem + ?Sized>(
+    problem: &mut P,
+    x0: &[f64],
+    options: &LmOptions,
+) -> LmResult {
+    let mut workspace = LmWorkspace::new(problem.residual_count(), problem.parameter_count());
+    levenberg_marquardt_with_workspace(problem, x0, options, &mut workspace)
+}
+
+/// [`levenberg_marquardt`] with caller-owned buffers. The workspace is reallocated only if its
+/// shape differs from the problem's; the iteration itself never allocates (apart from growing
+/// `cost_history` past `min(max_iterations, 4096) + 1` entries).
+///
+/// # Panics
+/// As [`levenberg_marquardt`].
+#[must_use]
+pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
+    problem: &mut P,
+    x0: &[f64],
+    options: &LmOptions,
+    workspace: &mut LmWorkspace,
+) -> LmResult {
+    let (m, n) = (problem.residual_count(), problem.parameter_count());
+    assert!(m > 0 && n > 0, "the problem must have residuals and parameters (m = {m}, n = {n})");
+    assert_eq!(x0.len(), n, "x0 has {} entries but the problem has {n} parameters", x0.len());
+    options.validate();
+    if workspace.shape() != (m, n) {
+        *workspace = LmWorkspace::new(m, n);
+    }
+    workspace.counts = FactorizationCounts::default();
+    let mut run = Run {
+        ws: workspace,
+        options,
+        report: LmReport {
+            termination: Termination::NoProgress,
+            iterations: 0,
+            residual_evaluations: 0,
+            failed_evaluations: 0,
+            rejected_steps: 0,
+            cost_history: Vec::with_capacity(options.max_iterations.min(4096) + 1),
+            initial_sum_of_squares: f64::NAN,
+            final_sum_of_squares: f64::NAN,
+            rank: 0,
+        },
+    };
+    let termination = run.solve(problem, x0);
+    let Run { ws, mut report, .. } = run;
+    report.termination = termination;
+    let residuals = if termination == Termination::InitialEvaluationFailed {
+        vec![f64::NAN; m]
+    } else {
+        ws.residuals.clone()
+    };
+    LmResult {
+        x: ws.x.clone(),
+        residuals,
+        report,
+    }
+}
+
+/// Acceptance threshold on actual / predicted reduction (MINPACK `p0001`).
+const ACCEPT_RATIO: f64 = 1e-4;
+
+/// On a failed evaluation the radius becomes this fraction of the failed step's length.
+const FAILURE_SHRINK: f64 = 0.25;
+
+/// Consecutive failed evaluations after which the run gives up. Each one divides the radius by
+/// at least 4, so 50 of them shrink it by 1e30: beyond the resolution of x whenever `||D x||` is
+/// nonzero (the radius test fires long before); the cap matters only for x = 0.
+const MAX_CONSECUTIVE_FAILURES: usize = 50;
+
+struct Run<'a> {
+    ws: &'a mut LmWorkspace,
+    options: &'a LmOptions,
+    report: LmReport,
+}
+
+impl Run<'_> {
+    fn solve<P: LeastSquaresProblem + ?Sized>(
+        &mut self,
+        problem: &mut P,
+        x0: &[f64],
+    ) -> Termination {
+        let opts = *self.options;
+        let n = self.ws.n;
+        let eps = f64::EPSILON;
+        let ws = &mut *self.ws;
+        let report = &mut self.report;
+
+        ws.x.copy_from_slice(x0);
+        report.residual_evaluations = 1;
+        if problem.residuals(&ws.x, &mut ws.residuals).is_err() {
+            return Termination::InitialEvaluationFailed;
+        }
+        let mut ss = sum_of_squares(&ws.residuals);
+        if !ss.is_finite() {
+            return Termination::InitialEvaluationFailed;
+        }
+        let mut fnorm = ss.sqrt();
+        report.cost_history.push(ss);
+        report.initial_sum_of_squares = ss;
+        report.final_sum_of_squares = ss;
+
+        let mut par = 0.0;
+        let mut delta = 0.0;
+        let mut xnorm = 0.0;
+        let mut accepted_any = false;
+
+        loop {
+            // ---- outer iteration: a new Jacobian at the current (accepted) x ----
+            if report.iterations >= opts.max_iterations {
+                return Termination::MaxIterations;
+            }
+            ws.jacobian.fill(0.0);
+            let jac_ok = problem.jacobian(&ws.x, ws.jacobian.as_mut()).is_ok();
+            report.iterations += 1;
+            if !jac_ok || !all_finite(ws.jacobian.as_ref()) {
+                return Termination::JacobianEvaluationFailed;
+            }
+            for (j, norm) in ws.column_norms.iter_mut().enumerate() {
+                *norm = ws.jacobian.col(j).norm_l2();
+            }
+            let first = report.iterations == 1;
+            if first {
+                for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
+                    *d = if c == 0.0 { 1.0 } else { c };
+                }
+                xnorm = scaled_norm(&ws.diag, &ws.x);
+                delta = opts.step_bound * xnorm;
+                if delta == 0.0 {
+                    delta = opts.step_bound;
+                }
+            } else {
+                for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
+                    *d = d.max(c);
+                }
+            }
+
+            let route = ws.compressor.compress(
+                ws.jacobian.as_mut(),
+                &ws.residuals,
+                &ws.diag,
+                opts.rank_rcond,
+                &mut ws.gradient,
+                &mut ws.spectrum,
+            );
+            match route {
+                Ok(Route::Qr) => ws.counts.qr += 1,
+                Ok(Route::Gram) => ws.counts.gram += 1,
+                Ok(Route::GramRejected) => ws.counts.gram_rejected += 1,
+                // No step direction can be computed; the current point is the best one known.
+                Err(_) => return Termination::NoProgress,
+            }
+            let rank = ws.spectrum.rank;
+            report.rank = rank;
+            if first && rank < n && !opts.allow_rank_deficient {
+                return Termination::RankDeficient { rank };
+            }
+            if ss == 0.0 {
+                return Termination::ZeroResidual;
+            }
+
+            // MINPACK's gradient test: largest cosine between r and a column of J.
+            let mut gnorm: f64 = 0.0;
+            for (&g, &c) in ws.gradient.iter().zip(&ws.column_norms) {
+                if c != 0.0 {
+                    gnorm = gnorm.max((g / (c * fnorm)).abs());
+                }
+            }
+            if gnorm <= opts.gtol {
+                return Termination::Gtol;
+            }
+
+            // Failed evaluations in the current streak of rejections.
+            let mut failures_since_accept = 0usize;
+            let mut consecutive_failures = 0usize;
+            loop {
+                // ---- inner iteration: trial steps until one is accepted ----
+                let spectrum = &ws.spectrum;
+                let damped = lmpar::lm_parameter(
+                    &spectrum.s[..rank],
+                    &spectrum.w[..rank],
+                    delta,
+                    par,
+                    &mut ws.spectral_step[..rank],
+                );
+                par = damped.par;
+                let pnorm = damped.norm;
+                ws.step.fill(0.0);
+                for (i, &zi) in ws.spectral_step[..rank].iter().enumerate() {
+                    for (p, &vji) in ws.step.iter_mut().zip(spectrum.v.col_as_slice(i)) {
+                        *p += vji * zi;
+                    }
+                }
+                for (((xt, &x), &p), &d) in
+                    ws.x_trial.iter_mut().zip(&ws.x).zip(&ws.step).zip(&ws.diag)
+                {
+                    *xt = x + p / d;
+                }
+                if !accepted_any {
+                    delta = delta.min(pnorm);
+                }
+
+                report.residual_evaluations += 1;
+                let evaluated = problem.residuals(&ws.x_trial, &mut ws.residuals_trial);
+                let ss_trial = if evaluated.is_ok() {
+                    sum_of_squares(&ws.residuals_trial)
+                } else {
+                    report.failed_evaluations += 1;
+                    f64::NAN
+                };
+                if !ss_trial.is_finite() {
+                    report.rejected_steps += 1;
+                    failures_since_accept += 1;
+                    consecutive_failures += 1;
+                    delta = FAILURE_SHRINK * delta.min(pnorm);
+                    par /= FAILURE_SHRINK;
+                    if consecutive_failures >= MAX_CONSECUTIVE_FAILURES
+                        || delta <= opts.xtol.max(eps) * xnorm
+                    {
+                        return Termination::NoProgress;
+                    }
+                    continue;
+                }
+                consecutive_failures = 0;
+                let fnorm_trial = ss_trial.sqrt();
+
+                // Scaled actual reduction; see the module documentation for the product form.
+                let actred = if 0.1 * fnorm_trial >= fnorm {
+                    -1.0
+                } else if ss_trial > ss {
+                    // The compensated sums are the reference for the sign: never accept a step
+                    // whose computed cost went up, even by an ulp.
+                    (ss - ss_trial) / ss
+                } else {
+                    reduction(&ws.residuals, &ws.residuals_trial) / ss
+                };
+                // Scaled predicted reduction and directional derivative.
+                let model_norm = ws.spectrum.s[..rank]
+                    .iter()
+                    .zip(&ws.spectral_step[..rank])
+                    .map(|(&s, &z)| (s * z) * (s * z))
+                    .sum::<f64>()
+                    .sqrt();
+                let temp1 = model_norm / fnorm;
+                let temp2 = if pnorm == 0.0 {
+                    0.0
+                } else {
+                    par.sqrt() * pnorm / fnorm
+                };
+                let prered = temp1 * temp1 + temp2 * temp2 / 0.5;
+                let dirder = -(temp1 * temp1 + temp2 * temp2);
+                let ratio = if prered != 0.0 { actred / prered } else { 0.0 };
+
+                // MINPACK's radius update.
+                if ratio <= 0.25 {
+                    let mut temp = if actred >= 0.0 {
+                        0.5
+                    } else {
+                        0.5 * dirder / (dirder + 0.5 * actred)
+                    };
+                    if 0.1 * fnorm_trial >= fnorm || temp < 0.1 {
+                        temp = 0.1;
+                    }
+                    delta = temp * delta.min(pnorm / 0.1);
+                    par /= temp;
+                } else if par == 0.0 || ratio >= 0.75 {
+                    delta = pnorm / 0.5;
+                    par *= 0.5;
+                }
+
+                let accepted = ratio >= ACCEPT_RATIO;
+                if accepted {
+                    std::mem::swap(&mut ws.x, &mut ws.x_trial);
+                    std::mem::swap(&mut ws.residuals, &mut ws.residuals_trial);
+                    ss = ss_trial;
+                    fnorm = fnorm_trial;
+                    xnorm = scaled_norm(&ws.diag, &ws.x);
+                    report.cost_history.push(ss);
+                    report.final_sum_of_squares = ss;
+                    accepted_any = true;
+                    failures_since_accept = 0;
+                    if ss == 0.0 {
+                        return Termination::ZeroResidual;
+                    }
+                } else {
+                    report.rejected_steps += 1;
+                }
+
+                // MINPACK's convergence tests.
+                let ftol_met = actred.abs() <= opts.ftol && prered <= opts.ftol && 0.5 * ratio <= 1.0;
+                let xtol_met = delta <= opts.xtol * xnorm;
+                // A radius that collapsed while trial points kept failing is not convergence.
+                let collapsed_on_failures = failures_since_accept > 0;
+                match (ftol_met, xtol_met) {
+                    (true, true) if !collapsed_on_failures => return Termination::FtolAndXtol,
+                    (true, _) => return Termination::Ftol,
+                    (false, true) if collapsed_on_failures => return Termination::NoProgress,
+                    (false, true) => return Termination::Xtol,
+                    (false, false) => {}
+                }
+                if actred.abs() <= eps && prered <= eps && 0.5 * ratio <= 1.0 {
+                    return Termination::Ftol;
+                }
+                if delta <= eps * xnorm {
+                    return if collapsed_on_failures {
+                        Termination::NoProgress
+                    } else {
+                        Termination::Xtol
+                    };
+                }
+                if gnorm <= eps {
+                    return Termination::Gtol;
+                }
+                if accepted {
+                    break;
+                }
+            }
+        }
+    }
+}
+
+fn all_finite(jacobian: MatRef<'_, f64>) -> bool {
+    (0..jacobian.ncols()).all(|j| jacobian.col(j).iter().all(|v| v.is_finite()))
+}
+
+/// `||D x||`, scaled so that it neither overflows nor underflows.
+fn scaled_norm(diag: &[f64], x: &[f64]) -> f64 {
+    let largest = diag
+        .iter()
+        .zip(x)
+        .fold(0.0_f64, |acc, (&d, &xi)| acc.max((d * xi).abs()));
+    if largest == 0.0 || !largest.is_finite() {
+        return largest;
+    }
+    let sum: f64 = diag
+        .iter()
+        .zip(x)
+        .map(|(&d, &xi)| {
+            let t = d * xi / largest;
+            t * t
+        })
+        .sum();
+    largest * sum.sqrt()
+}
+
+/// Error-free product `a * b = p + e` (Dekker), without relying on a hardware FMA.
+#[inline]
+fn two_product(a: f64, b: f64) -> (f64, f64) {
+    const SPLITTER: f64 = 134_217_729.0; // 2^27 + 1
+    let p = a * b;
+    let ca = SPLITTER * a;
+    let a_hi = ca - (ca - a);
+    let a_lo = a - a_hi;
+    let cb = SPLITTER * b;
+    let b_hi = cb - (cb - b);
+    let b_lo = b - b_hi;
+    let e = ((a_hi * b_hi - p) + a_hi * b_lo + a_lo * b_hi) + a_lo * b_lo;
+    (p, e)
+}
+
+/// `sum a_i b_i` as if computed in twice the working precision (Ogita, Rump & Oishi's Dot2).
+#[inline]
+fn compensated_dot(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
+    let mut sum = 0.0_f64;
+    let mut correction = 0.0_f64;
+    for (a, b) in pairs {
+        let (p, product_error) = two_product(a, b);
+        let t = sum + p;
+        let z = t - sum;
+        let sum_error = (sum - (t - z)) + (p - z);
+        sum = t;
+        correction += sum_error + product_error;
+    }
+    sum + correction
+}
+
+/// `sum r_i^2`, accurate to a few ulps for any m. Non-finite if it overflows.
+fn sum_of_squares(r: &[f64]) -> f64 {
+    let ss = compensated_dot(r.iter().map(|&v| (v, v)));
+    // The error terms of an overflowed product are NaN; report the overflow as infinity.
+    if ss.is_nan() && r.iter().all(|v| v.is_finite()) {
+        f64::INFINITY
+    } else {
+        ss
+    }
+}
+
+/// `||r||^2 - ||r_new||^2` as `sum (r_i - r_new_i)(r_i + r_new_i)`: the differences are exact or
+/// nearly so when the points are close, so the reduction is resolved far below `eps ||r||^2`.
+fn reduction(r: &[f64], r_new: &[f64]) -> f64 {
+    compensated_dot(r.iter().zip(r_new).map(|(&a, &b)| (a - b, a + b)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compensated_sum_of_squares_keeps_what_naive_summation_drops() {
+        // After the leading 1, every 1e-18 square is below half an ulp and a naive running sum
+        // never moves; their total 1e-12 is far above it.
+        let mut r = vec![1.0];
+        r.extend(std::iter::repeat_n(1e-9, 1_000_000));
+        let naive: f64 = r.iter().map(|v| v * v).sum();
+        assert_eq!(naive, 1.0);
+        let exact = 1.0 + 1e-12;
+        let ss = sum_of_squares(&r);
+        assert!((ss - exact).abs() <= 1e-9 * 1e-12, "{ss} vs {exact}");
+    }
+
+    #[test]
+    fn product_form_resolves_reductions_below_the_ulp_of_the_cost() {
+        // Cost 100; one residual moves from 1 to the next double below it, 1 - u with u = 2^-53.
+        // The true reduction 2u - u^2 is 2e-18 of the cost, far below the cost's own ulp.
+        let u = f64::EPSILON / 2.0;
+        let r = vec![1.0; 100];
+        let mut r_new = r.clone();
+        r_new[1] = 1.0 - u;
+        assert_ne!(r_new[1], 1.0);
+        let expected = 2.0 * u - u * u;
+        assert_eq!(sum_of_squares(&r) - sum_of_squares(&r_new), 0.0);
+        let red = reduction(&r, &r_new);
+        assert!((red - expected).abs() <= 1e-15 * expected, "{red} vs {expected}");
+    }
+
+    #[test]
+    fn overflowing_sum_of_squares_is_infinite() {
+        assert_eq!(sum_of_squares(&[1e200, 1.0]), f64::INFINITY);
+        assert!(sum_of_squares(&[f64::NAN]).is_nan());
+    }
+
+    #[test]
+    fn scaled_norm_survives_extreme_magnitudes() {
+        let d = [1.0, 1.0];
+        assert!((scaled_norm(&d, &[3e200, 4e200]) - 5e200).abs() <= 1e186);
+        assert!((scaled_norm(&d, &[3e-200, 4e-200]) - 5e-200).abs() <= 1e-214);
+        assert_eq!(scaled_norm(&d, &[0.0, 0.0]), 0.0);
+    }
+
+    #[test]
+    fn termination_classification() {
+        for t in [
+            Termination::Ftol,
+            Termination::Xtol,
+            Termination::FtolAndXtol,
+            Termination::Gtol,
+            Termination::ZeroResidual,
+        ] {
+            assert!(t.converged(), "{t:?}");
+        }
+        for t in [
+            Termination::MaxIterations,
+            Termination::InitialEvaluationFailed,
+            Termination::JacobianEvaluationFailed,
+            Termination::NoProgress,
+            Termination::RankDeficient { rank: 3 },
+        ] {
+            assert!(!t.converged(), "{t:?}");
+        }
+        assert!(Termination::RankDeficient { rank: 3 }.to_string().contains("rank 3"));
+    }
+}

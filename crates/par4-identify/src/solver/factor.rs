@@ -1,0 +1,487 @@
+//! Compression of an m x n Jacobian to the spectral form of its column-scaled n x n factor.
+//!
+//! The LM subproblem only needs `R` and `Q^T r` from `J = Q R`. We go one step further and keep
+//! the SVD `R D^-1 = U S V^T` with `w = U^T Q^T r`, from which [`super::lmpar`] solves the
+//! subproblem for any lambda in O(n), and where the numerical rank is read off directly.
+//!
+//! Two routes lead there:
+//! * QR (`m <= 8 n`, and as a fallback): Householder QR of `J` in place, `Q^T r`, then the SVD of
+//!   the n x n triangle `R D^-1`.
+//! * Gram (`m > 8 n`): `J^T J` and `J^T r` by matrix products (m n^2 flops in a cache-friendly
+//!   kernel rather than Householder sweeps over m rows), then the symmetric eigendecomposition of
+//!   `D^-1 J^T J D^-1 = V S^2 V^T`. That *is* the SVD of `R D^-1` for any `R` with
+//!   `R^T R = J^T J` (the Cholesky factor included), so no explicit factor is formed and the
+//!   semi-definite case needs no special treatment; and `U^T Q^T r = S^-1 V^T D^-1 J^T r`.
+//!
+//! Squaring the condition number is the price of the Gram route. The column scaling keeps it
+//! mild for reasonably posed problems, and the LM iteration re-evaluates `J^T r` from fresh
+//! residuals at every step, so a slightly inaccurate step only costs another iteration (the
+//! iteration is iterative refinement of the normal equations). What the Gram route cannot do is
+//! resolve singular values below about `sqrt(eps) s_max`: a (near) rank-deficient Jacobian would
+//! be declared full rank with a garbage step in the null space. So a Gram spectrum is only used
+//! when its smallest eigenvalue is well above its rounding level (see [`GRAM_TRUST`]); otherwise
+//! the same Jacobian goes through the QR route, and rank decisions are the QR route's in all cases.
+
+use faer::diag::DiagMut;
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::evd::{self, ComputeEigenvectors};
+use faer::linalg::householder;
+use faer::linalg::matmul::matmul;
+use faer::linalg::qr::no_pivoting::factor as qr;
+use faer::linalg::svd::{self, ComputeSvdVectors};
+use faer::prelude::{Reborrow, ReborrowMut};
+use faer::{Accum, Conj, Mat, MatMut, MatRef, Par};
+
+/// The callers parallelise across solver runs, so every faer kernel here runs sequentially.
+const PAR: Par = Par::Seq;
+
+/// Jacobians with more than this many rows per column are compressed through `J^T J`.
+pub(super) const GRAM_ROW_RATIO: usize = 8;
+
+/// A Gram spectrum is trusted when its smallest eigenvalue exceeds `GRAM_TRUST` times the
+/// rounding level of its eigenvalues, `(sqrt(m) + n) eps lambda_max` (the m-term dot products
+/// forming `J^T J` plus the backward error of the eigensolver). It is then known to a relative
+/// accuracy of about 1 / GRAM_TRUST, so LM steps computed from it are accurate to ~1e-4 and the
+/// refinement described in the module documentation converges within a step or two. For
+/// m = 7140, n = 22 this accepts scaled condition numbers up to about 6e4.
+const GRAM_TRUST: f64 = 1e4;
+
+/// How a Jacobian was compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Route {
+    /// Householder QR of J.
+    Qr,
+    /// Eigendecomposition of the scaled Gram matrix.
+    Gram,
+    /// The Gram spectrum was not accurate enough; QR of J was used instead.
+    GramRejected,
+}
+
+/// A faer decomposition failed to converge (never observed for finite input).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct DecompositionFailed;
+
+/// The spectral form of the scaled Jacobian factor: `R D^-1 = U S V^T`, `w = U^T Q^T r`.
+#[derive(Debug, Clone)]
+pub(super) struct Spectrum {
+    /// Singular values of `R D^-1`, non-increasing.
+    pub s: Vec<f64>,
+    /// Right singular vectors, column i for `s[i]`.
+    pub v: Mat<f64>,
+    /// Components of the compressed residual along the left singular vectors.
+    pub w: Vec<f64>,
+    /// Number of leading singular values kept: positive and not below `rank_rcond * s[0]`.
+    pub rank: usize,
+}
+
+impl Spectrum {
+    pub(super) fn new(n: usize) -> Self {
+        Self {
+            s: vec![0.0; n],
+            v: Mat::zeros(n, n),
+            w: vec![0.0; n],
+            rank: 0,
+        }
+    }
+}
+
+/// Preallocated buffers and faer scratch for compressing Jacobians of one shape.
+pub(super) struct Compressor {
+    m: usize,
+    n: usize,
+    use_gram: bool,
+    /// Householder block coefficients of the QR, `block x min(m, n)`.
+    q_coeff: Mat<f64>,
+    /// `r`, then `Q^T r` (m x 1).
+    qtr: Mat<f64>,
+    /// `R D^-1` (n x n), rows past `min(m, n)` zero.
+    rhat: Mat<f64>,
+    u: Mat<f64>,
+    /// Scaled Gram matrix (only the lower triangle is read by the eigensolver).
+    gram: Mat<f64>,
+    eigenvectors: Mat<f64>,
+    eigenvalues: Vec<f64>,
+    /// Leading n entries of `Q^T r`.
+    c: Vec<f64>,
+    /// `D^-1 J^T r`.
+    scaled_gradient: Vec<f64>,
+    scratch: MemBuffer,
+}
+
+impl std::fmt::Debug for Compressor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Compressor")
+            .field("m", &self.m)
+            .field("n", &self.n)
+            .field("use_gram", &self.use_gram)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Compressor {
+    pub(super) fn new(m: usize, n: usize) -> Self {
+        let size = m.min(n);
+        let block = qr::recommended_block_size::<f64>(m, n);
+        let use_gram = m > GRAM_ROW_RATIO * n;
+        let mut requirements = vec![
+            qr::qr_in_place_scratch::<f64>(m, n, block, PAR, Default::default()),
+            householder::apply_block_householder_sequence_transpose_on_the_left_in_place_scratch::<
+                f64,
+            >(m, block, 1),
+            svd::svd_scratch::<f64>(
+                n,
+                n,
+                ComputeSvdVectors::Full,
+                ComputeSvdVectors::Full,
+                PAR,
+                Default::default(),
+            ),
+        ];
+        if use_gram {
+            requirements.push(evd::self_adjoint_evd_scratch::<f64>(
+                n,
+                ComputeEigenvectors::Yes,
+                PAR,
+                Default::default(),
+            ));
+        }
+        let gram_dim = if use_gram { n } else { 0 };
+        Self {
+            m,
+            n,
+            use_gram,
+            q_coeff: Mat::zeros(block, size),
+            qtr: Mat::zeros(m, 1),
+            rhat: Mat::zeros(n, n),
+            u: Mat::zeros(n, n),
+            gram: Mat::zeros(gram_dim, gram_dim),
+            eigenvectors: Mat::zeros(gram_dim, gram_dim),
+            eigenvalues: vec![0.0; gram_dim],
+            c: vec![0.0; n],
+            scaled_gradient: vec![0.0; n],
+            scratch: MemBuffer::new(StackReq::any_of(&requirements)),
+        }
+    }
+
+    pub(super) fn shape(&self) -> (usize, usize) {
+        (self.m, self.n)
+    }
+
+    /// Compresses `jac` (destroyed) with residuals `r` and column scaling `diag` into `out`, and
+    /// writes the unscaled gradient `J^T r` into `gradient`.
+    pub(super) fn compress(
+        &mut self,
+        mut jac: MatMut<'_, f64>,
+        r: &[f64],
+        diag: &[f64],
+        rank_rcond: f64,
+        gradient: &mut [f64],
+        out: &mut Spectrum,
+    ) -> Result<Route, DecompositionFailed> {
+        let (m, n) = (self.m, self.n);
+        debug_assert_eq!(jac.shape(), (m, n));
+        let r_col = MatRef::from_column_major_slice(r, m, 1);
+        matmul(
+            MatMut::from_column_major_slice_mut(gradient, n, 1),
+            Accum::Replace,
+            jac.rb().transpose(),
+            r_col,
+            1.0,
+            PAR,
+        );
+
+        let route = if self.use_gram {
+            if self.gram_spectrum(jac.rb(), gradient, diag, rank_rcond, out) {
+                Route::Gram
+            } else {
+                self.qr_spectrum(jac.rb_mut(), r, diag, out)?;
+                Route::GramRejected
+            }
+        } else {
+            self.qr_spectrum(jac.rb_mut(), r, diag, out)?;
+            Route::Qr
+        };
+        out.rank = numerical_rank(&out.s, rank_rcond);
+        Ok(route)
+    }
+
+    fn qr_spectrum(
+        &mut self,
+        mut jac: MatMut<'_, f64>,
+        r: &[f64],
+        diag: &[f64],
+        out: &mut Spectrum,
+    ) -> Result<(), DecompositionFailed> {
+        let (m, n) = (self.m, self.n);
+        let size = m.min(n);
+        let stack = MemStack::new(&mut self.scratch);
+        for (q, &ri) in self.qtr.col_as_slice_mut(0).iter_mut().zip(r) {
+            *q = ri;
+        }
+        qr::qr_in_place(
+            jac.rb_mut(),
+            self.q_coeff.as_mut(),
+            PAR,
+            stack,
+            Default::default(),
+        );
+        householder::apply_block_householder_sequence_transpose_on_the_left_in_place_with_conj(
+            jac.rb().subcols(0, size),
+            self.q_coeff.as_ref(),
+            Conj::Yes,
+            self.qtr.as_mut(),
+            PAR,
+            stack,
+        );
+        // faer's QR skips columns that are already zero below the current row, which leaves a
+        // staircase R; entries on or above the diagonal are still R, the rest is Householder data.
+        for j in 0..n {
+            for i in 0..n {
+                self.rhat[(i, j)] = if i <= j && i < size {
+                    jac[(i, j)] / diag[j]
+                } else {
+                    0.0
+                };
+            }
+        }
+        for (i, c) in self.c.iter_mut().enumerate() {
+            *c = if i < size { self.qtr[(i, 0)] } else { 0.0 };
+        }
+
+        svd::svd(
+            self.rhat.as_ref(),
+            DiagMut::from_slice_mut(&mut out.s),
+            Some(self.u.as_mut()),
+            Some(out.v.as_mut()),
+            PAR,
+            stack,
+            Default::default(),
+        )
+        .map_err(|_| DecompositionFailed)?;
+        for (i, w) in out.w.iter_mut().enumerate() {
+            *w = self
+                .u
+                .col_as_slice(i)
+                .iter()
+                .zip(&self.c)
+                .map(|(a, b)| a * b)
+                .sum();
+        }
+        Ok(())
+    }
+
+    /// Returns false when the Gram spectrum cannot be trusted (see [`GRAM_TRUST`]).
+    fn gram_spectrum(
+        &mut self,
+        jac: MatRef<'_, f64>,
+        gradient: &[f64],
+        diag: &[f64],
+        rank_rcond: f64,
+        out: &mut Spectrum,
+    ) -> bool {
+        let (m, n) = (self.m, self.n);
+        matmul(
+            self.gram.as_mut(),
+            Accum::Replace,
+            jac.transpose(),
+            jac,
+            1.0,
+            PAR,
+        );
+        for j in 0..n {
+            for i in j..n {
+                self.gram[(i, j)] /= diag[i] * diag[j];
+            }
+        }
+        for ((g, &gi), &d) in self.scaled_gradient.iter_mut().zip(gradient).zip(diag) {
+            *g = gi / d;
+        }
+        let stack = MemStack::new(&mut self.scratch);
+        if evd::self_adjoint_evd(
+            self.gram.as_ref(),
+            DiagMut::from_slice_mut(&mut self.eigenvalues),
+            Some(self.eigenvectors.as_mut()),
+            PAR,
+            stack,
+            Default::default(),
+        )
+        .is_err()
+        {
+            return false;
+        }
+
+        // Eigenvalues come non-decreasing.
+        let lambda_max = self.eigenvalues[n - 1];
+        let lambda_min = self.eigenvalues[0];
+        let rounding = ((m as f64).sqrt() + n as f64) * f64::EPSILON * lambda_max;
+        let trust_floor = GRAM_TRUST * rounding;
+        let cut = rank_rcond * rank_rcond * lambda_max;
+        // Either every eigenvalue is resolved, or the user's cut is coarse enough that whatever
+        // is unresolved is discarded anyway.
+        let trusted = lambda_min > trust_floor || cut >= 2.0 * trust_floor;
+        if !trusted {
+            return false;
+        }
+        for i in 0..n {
+            let src = n - 1 - i;
+            let si = self.eigenvalues[src].max(0.0).sqrt();
+            out.s[i] = si;
+            let (vi, ei) = (out.v.col_as_slice_mut(i), self.eigenvectors.col_as_slice(src));
+            vi.copy_from_slice(ei);
+            out.w[i] = if si > 0.0 {
+                vi.iter()
+                    .zip(&self.scaled_gradient)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+                    / si
+            } else {
+                0.0
+            };
+        }
+        true
+    }
+}
+
+/// Leading singular values that are positive and not below `rank_rcond * s_max`.
+pub(super) fn numerical_rank(s: &[f64], rank_rcond: f64) -> usize {
+    let cut = rank_rcond * s.first().copied().unwrap_or(0.0);
+    s.iter().take_while(|&&si| si > 0.0 && si >= cut).count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic pseudo-random numbers in [-1, 1) (SplitMix64), so the unit tests need no
+    /// dev-dependency.
+    fn pseudo_random(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = *seed;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    fn column_norms(j: &Mat<f64>) -> Vec<f64> {
+        (0..j.ncols()).map(|c| j.col(c).norm_l2()).collect()
+    }
+
+    /// `||R D^-1 z||^2` and `(R D^-1)^T c` are what the LM step uses: check both routes reproduce
+    /// them from the spectrum, against values computed directly from J.
+    fn check_spectrum_reproduces_jacobian(m: usize, n: usize, expected: Route) {
+        let mut seed = 7 + m as u64;
+        let mut j = Mat::<f64>::zeros(m, n);
+        for c in 0..n {
+            let scale = 10f64.powi(c as i32 % 5 - 2);
+            for r in 0..m {
+                j[(r, c)] = scale * pseudo_random(&mut seed);
+            }
+        }
+        let r: Vec<f64> = (0..m).map(|_| pseudo_random(&mut seed)).collect();
+        let diag = column_norms(&j);
+        let z: Vec<f64> = (0..n).map(|_| pseudo_random(&mut seed)).collect();
+
+        let mut compressor = Compressor::new(m, n);
+        let mut spectrum = Spectrum::new(n);
+        let mut gradient = vec![0.0; n];
+        let mut work = j.clone();
+        let route = compressor
+            .compress(work.as_mut(), &r, &diag, 1e-10, &mut gradient, &mut spectrum)
+            .unwrap();
+        assert_eq!(route, expected);
+        assert_eq!(spectrum.rank, n);
+
+        // Direct: ||J D^-1 z||^2.
+        let jz: Vec<f64> = (0..m)
+            .map(|row| (0..n).map(|c| j[(row, c)] * z[c] / diag[c]).sum())
+            .collect();
+        let direct: f64 = jz.iter().map(|v| v * v).sum();
+        // Spectral: sum_i s_i^2 (v_i . z)^2.
+        let spectral: f64 = (0..n)
+            .map(|i| {
+                let vz: f64 = spectrum.v.col_as_slice(i).iter().zip(&z).map(|(a, b)| a * b).sum();
+                (spectrum.s[i] * vz).powi(2)
+            })
+            .sum();
+        assert!((direct - spectral).abs() <= 1e-12 * direct, "{direct} vs {spectral}");
+
+        for c in 0..n {
+            let direct_gradient: f64 = (0..m).map(|row| j[(row, c)] * r[row]).sum();
+            assert!((gradient[c] - direct_gradient).abs() <= 1e-12 * (1.0 + direct_gradient.abs()));
+            // (R D^-1)^T c = V S w must equal D^-1 J^T r.
+            let from_spectrum: f64 = (0..n)
+                .map(|i| spectrum.v[(c, i)] * spectrum.s[i] * spectrum.w[i])
+                .sum();
+            let scaled = direct_gradient / diag[c];
+            assert!(
+                (from_spectrum - scaled).abs() <= 1e-11 * (1.0 + scaled.abs()),
+                "column {c}: {from_spectrum} vs {scaled}"
+            );
+        }
+    }
+
+    #[test]
+    fn qr_route_spectrum_reproduces_the_jacobian() {
+        check_spectrum_reproduces_jacobian(40, 6, Route::Qr);
+    }
+
+    #[test]
+    fn gram_route_spectrum_reproduces_the_jacobian() {
+        check_spectrum_reproduces_jacobian(400, 6, Route::Gram);
+    }
+
+    #[test]
+    fn wide_jacobian_pads_the_factor_and_reports_its_rank() {
+        let (m, n) = (2, 4);
+        let mut seed = 3;
+        let mut j = Mat::<f64>::zeros(m, n);
+        for c in 0..n {
+            for r in 0..m {
+                j[(r, c)] = pseudo_random(&mut seed);
+            }
+        }
+        let diag = column_norms(&j);
+        let mut compressor = Compressor::new(m, n);
+        let mut spectrum = Spectrum::new(n);
+        let mut gradient = vec![0.0; n];
+        let route = compressor
+            .compress(j.as_mut(), &[1.0, -2.0], &diag, 1e-10, &mut gradient, &mut spectrum)
+            .unwrap();
+        assert_eq!(route, Route::Qr);
+        assert_eq!(spectrum.rank, 2);
+        assert!(spectrum.s[2] <= 1e-14 * spectrum.s[0]);
+    }
+
+    #[test]
+    fn duplicated_column_is_rank_deficient_on_both_routes() {
+        for (m, expected) in [(20, Route::Qr), (500, Route::GramRejected)] {
+            let n = 3;
+            let mut seed = 11;
+            let mut j = Mat::<f64>::zeros(m, n);
+            for r in 0..m {
+                j[(r, 0)] = pseudo_random(&mut seed);
+                j[(r, 1)] = pseudo_random(&mut seed);
+                j[(r, 2)] = j[(r, 0)];
+            }
+            let diag = column_norms(&j);
+            let r: Vec<f64> = (0..m).map(|_| pseudo_random(&mut seed)).collect();
+            let mut compressor = Compressor::new(m, n);
+            let mut spectrum = Spectrum::new(n);
+            let mut gradient = vec![0.0; n];
+            let route = compressor
+                .compress(j.as_mut(), &r, &diag, 1e-10, &mut gradient, &mut spectrum)
+                .unwrap();
+            assert_eq!(route, expected, "m = {m}");
+            assert_eq!(spectrum.rank, 2, "m = {m}: s = {:?}", spectrum.s);
+        }
+    }
+
+    #[test]
+    fn numerical_rank_counts_leading_values_above_the_cut() {
+        assert_eq!(numerical_rank(&[2.0, 1.0, 1e-11, 0.0], 1e-10), 2);
+        assert_eq!(numerical_rank(&[2.0, 1.0, 3e-10, 0.0], 1e-10), 3);
+        assert_eq!(numerical_rank(&[0.0, 0.0], 1e-10), 0);
+        assert_eq!(numerical_rank(&[1.0, 1.0], 0.0), 2);
+    }
+}

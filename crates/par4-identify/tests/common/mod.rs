@@ -1,0 +1,85 @@
+//! A small campaign simulator for the identification tests (par4-sim sits above this crate, so
+//! the tests carry their own): a true geometry, a random tracker frame and measured points.
+
+#![allow(dead_code)]
+
+use par4_identify::RigidTransform;
+use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose, WorkspaceLimits, parameter_kind};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// A simulated campaign.
+pub struct Campaign {
+    pub truth: Geometry,
+    pub joints: Vec<Joints>,
+    pub points: Vec<[f64; 3]>,
+}
+
+/// The nominal with the 22 identified parameters moved uniformly within +-`mm` and +-`deg`.
+pub fn random_truth(rng: &mut ChaCha8Rng, mm: f64, deg: f64) -> Geometry {
+    let selection = par4_identify::ParameterSelection::paper_default();
+    let mut k = Geometry::par4_nominal().to_vector();
+    for &i in selection.indices() {
+        let u: f64 = rng.random_range(-1.0..1.0);
+        k[i] += match parameter_kind(i) {
+            ParameterKind::Length => mm * u,
+            ParameterKind::Angle => deg.to_radians() * u,
+        };
+    }
+    assert_eq!(k.len(), PARAMETER_COUNT);
+    Geometry::from_vector(&k).unwrap()
+}
+
+/// `count` poses well inside the workspace of both geometries (joints within +-40 deg, away
+/// from singularities), measured by a tracker in a random frame with Gaussian noise `sigma`
+/// per coordinate.
+pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64) -> Campaign {
+    let nominal = Geometry::par4_nominal().kinematics();
+    let real = truth.kinematics();
+    let limits = WorkspaceLimits {
+        joint_min: -40f64.to_radians(),
+        joint_max: 40f64.to_radians(),
+        max_parallel_condition: 30.0,
+        min_serial_margin: 0.3,
+        ..WorkspaceLimits::default()
+    };
+    let frame = RigidTransform::from_euler_zyx(
+        rng.random_range(-3.0..3.0),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        [rng.random_range(-3000.0..3000.0), rng.random_range(-3000.0..3000.0), rng.random_range(-500.0..500.0)],
+    );
+    let noise = Normal::new(0.0, sigma.max(1e-300)).unwrap();
+    let mut joints = Vec::with_capacity(count);
+    let mut points = Vec::with_capacity(count);
+    while joints.len() < count {
+        let commanded = Pose::from_degrees(
+            rng.random_range(-300.0..300.0),
+            rng.random_range(-330.0..230.0),
+            rng.random_range(-650.0..-250.0),
+            rng.random_range(-40.0..40.0),
+        );
+        if !nominal.in_workspace(&commanded, &limits) {
+            continue;
+        }
+        let q = nominal.ikm(&commanded).unwrap();
+        let Ok(pose) = real.fkm_cold(&q) else { continue };
+        if !real.in_workspace(&pose, &limits) {
+            continue;
+        }
+        let mut p = frame.apply(pose.position());
+        if sigma > 0.0 {
+            for c in &mut p {
+                *c += noise.sample(rng);
+            }
+        }
+        joints.push(q);
+        points.push(p);
+    }
+    Campaign { truth, joints, points }
+}
+
+pub fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
