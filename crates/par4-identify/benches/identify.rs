@@ -5,23 +5,39 @@ use std::hint::black_box;
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use par4_identify::{CsvFormat, IdentifyOptions, PairSelection, identify_distances, read_measurements};
+use par4_identify::{
+    CsvFormat, IdentifyOptions, PairSelection, identify_distances, read_measurements,
+};
 use par4_model::Geometry;
 
 fn identify(c: &mut Criterion) {
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
     let nominal = Geometry::load(fixtures.join("par4_nominal.toml")).expect("nominal geometry");
-    let data = read_measurements(&fixtures.join("campaign_a/points.csv"), &CsvFormat::default()).expect("campaign_a");
+    let data = read_measurements(
+        &fixtures.join("campaign_a/points.csv"),
+        &CsvFormat::default(),
+    )
+    .expect("campaign_a");
     let (joints, points) = (data.joints(), data.points());
     let options = IdentifyOptions::default();
     let mut group = c.benchmark_group("identify");
     group.sample_size(20);
-    for (name, selection) in [("campaign_a_consecutive", PairSelection::Consecutive), ("campaign_a_all_pairs", PairSelection::All)] {
+    for (name, selection) in [
+        ("campaign_a_consecutive", PairSelection::Consecutive),
+        ("campaign_a_all_pairs", PairSelection::All),
+    ] {
         let pairs = selection.pairs(data.len()).expect("pairs");
         group.bench_function(name, |b| {
             b.iter(|| {
-                let result = identify_distances(&nominal, black_box(&joints), black_box(&points), &[], &pairs, &options)
-                    .expect("identification");
+                let result = identify_distances(
+                    &nominal,
+                    black_box(&joints),
+                    black_box(&points),
+                    &[],
+                    &pairs,
+                    &options,
+                )
+                .expect("identification");
                 assert!(result.report.termination.converged());
                 result
             })

@@ -8,7 +8,10 @@ use crate::{IdentifyError, ParameterSelection};
 
 /// Distances between measured points, for the pairs of a campaign.
 pub fn measured_distances(points: &[[f64; 3]], pairs: &[(usize, usize)]) -> Vec<f64> {
-    pairs.iter().map(|&(a, b)| distance(points[a], points[b])).collect()
+    pairs
+        .iter()
+        .map(|&(a, b)| distance(points[a], points[b]))
+        .collect()
 }
 
 pub(crate) fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -16,7 +19,11 @@ pub(crate) fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 /// The cold FKM of every joint reading under `geometry`: the assembly mode of the home pose.
-pub fn cold_poses(geometry: &Geometry, joints: &[Joints], ids: &[Option<String>]) -> Result<Vec<Pose>, IdentifyError> {
+pub fn cold_poses(
+    geometry: &Geometry,
+    joints: &[Joints],
+    ids: &[Option<String>],
+) -> Result<Vec<Pose>, IdentifyError> {
     let model = geometry.kinematics();
     joints
         .iter()
@@ -97,7 +104,12 @@ impl<'a> DistanceProblem<'a> {
     pub fn model_distances(&self) -> Vec<f64> {
         self.pairs
             .iter()
-            .map(|&(a, b)| distance(self.accepted_poses[a].position(), self.accepted_poses[b].position()))
+            .map(|&(a, b)| {
+                distance(
+                    self.accepted_poses[a].position(),
+                    self.accepted_poses[b].position(),
+                )
+            })
             .collect()
     }
 
@@ -118,7 +130,9 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
     fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed> {
         let model = self.geometry_of(x)?.kinematics();
         for (i, q) in self.joints.iter().enumerate() {
-            let (pose, sign) = model.fkm_with_mode(q, &self.accepted_poses[i]).map_err(|_| EvaluationFailed)?;
+            let (pose, sign) = model
+                .fkm_with_mode(q, &self.accepted_poses[i])
+                .map_err(|_| EvaluationFailed)?;
             // A jump to another assembly mode flips the sign of det(df/dx).
             if sign != self.assembly_signs[i] {
                 return Err(EvaluationFailed);
@@ -126,13 +140,20 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
             self.trial_poses[i] = pose;
         }
         for (k, &(a, b)) in self.pairs.iter().enumerate() {
-            residuals[k] = distance(self.trial_poses[a].position(), self.trial_poses[b].position()) - self.measured[k];
+            residuals[k] = distance(
+                self.trial_poses[a].position(),
+                self.trial_poses[b].position(),
+            ) - self.measured[k];
         }
         self.trial_kinematics = Some(model);
         Ok(())
     }
 
-    fn jacobian(&mut self, _x: &[f64], mut jacobian: MatMut<'_, f64>) -> Result<(), EvaluationFailed> {
+    fn jacobian(
+        &mut self,
+        _x: &[f64],
+        mut jacobian: MatMut<'_, f64>,
+    ) -> Result<(), EvaluationFailed> {
         // The solver only asks for the Jacobian at the point it has just accepted.
         std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
         self.trial_poses.copy_from_slice(&self.accepted_poses);
@@ -141,7 +162,9 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         let n = columns.len();
         let mut full = [[0.0; PARAMETER_COUNT]; 4];
         for (i, q) in self.joints.iter().enumerate() {
-            model.pose_sensitivity_into(&self.accepted_poses[i], q, &mut full).map_err(|_| EvaluationFailed)?;
+            model
+                .pose_sensitivity_into(&self.accepted_poses[i], q, &mut full)
+                .map_err(|_| EvaluationFailed)?;
             let s = &mut self.sensitivities[i];
             for r in 0..3 {
                 for (c, &col) in columns.iter().enumerate() {
@@ -155,10 +178,20 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
             let d = distance(pa, pb);
             // The distance gradient is the unit vector between the two points; a pair of
             // coincident points carries no information on the parameters.
-            let u = if d > 0.0 { [(pa[0] - pb[0]) / d, (pa[1] - pb[1]) / d, (pa[2] - pb[2]) / d] } else { [0.0; 3] };
+            let u = if d > 0.0 {
+                [
+                    (pa[0] - pb[0]) / d,
+                    (pa[1] - pb[1]) / d,
+                    (pa[2] - pb[2]) / d,
+                ]
+            } else {
+                [0.0; 3]
+            };
             let (sa, sb) = (&self.sensitivities[a], &self.sensitivities[b]);
             for c in 0..n {
-                jacobian[(k, c)] = u[0] * (sa[c] - sb[c]) + u[1] * (sa[n + c] - sb[n + c]) + u[2] * (sa[2 * n + c] - sb[2 * n + c]);
+                jacobian[(k, c)] = u[0] * (sa[c] - sb[c])
+                    + u[1] * (sa[n + c] - sb[n + c])
+                    + u[2] * (sa[2 * n + c] - sb[2 * n + c]);
             }
         }
         Ok(())

@@ -39,7 +39,9 @@ pub enum IdentifyError {
         found: String,
     },
     /// A parameter name that is not one of the 29.
-    #[error("unknown parameter `{name}`; valid names are xp0..xp3, yp0..yp3, zp0..zp3, alpha0..alpha3, q_offset0..q_offset3, arm0..arm3, forearm0..forearm3 and h")]
+    #[error(
+        "unknown parameter `{name}`; valid names are xp0..xp3, yp0..yp3, zp0..zp3, alpha0..alpha3, q_offset0..q_offset3, arm0..arm3, forearm0..forearm3 and h"
+    )]
     UnknownParameter {
         /// The name given.
         name: String,
@@ -51,7 +53,9 @@ pub enum IdentifyError {
         name: String,
     },
     /// Too few distances (residuals) for the parameters to identify.
-    #[error("{residuals} distances cannot identify {parameters} parameters: at least as many distances as parameters are needed")]
+    #[error(
+        "{residuals} distances cannot identify {parameters} parameters: at least as many distances as parameters are needed"
+    )]
     TooFewResiduals {
         /// Number of residuals (distances or coordinates).
         residuals: usize,
@@ -59,7 +63,9 @@ pub enum IdentifyError {
         parameters: usize,
     },
     /// The selected parameters are not all identifiable from the data.
-    #[error("rank-deficient parameter selection: rank {rank} of {parameters}; unidentifiable combinations:\n{combinations}")]
+    #[error(
+        "rank-deficient parameter selection: rank {rank} of {parameters}; unidentifiable combinations:\n{combinations}"
+    )]
     RankDeficient {
         /// Numerical rank of the column-scaled Jacobian.
         rank: usize,

@@ -69,7 +69,11 @@ impl Identifiability {
 
     /// The null space as text, one combination per line.
     pub fn describe_null_space(&self) -> String {
-        self.null_space.iter().map(|c| format!("  {}: {}", c.expression, c.meaning)).collect::<Vec<_>>().join("\n")
+        self.null_space
+            .iter()
+            .map(|c| format!("  {}: {}", c.expression, c.meaning))
+            .collect::<Vec<_>>()
+            .join("\n")
     }
 }
 
@@ -115,7 +119,11 @@ fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
     if singular_values.iter().any(|s| !s.is_finite()) {
         return None;
     }
-    Some(ScaledSvd { scales, singular_values, v: svd.V().to_owned() })
+    Some(ScaledSvd {
+        scales,
+        singular_values,
+        v: svd.V().to_owned(),
+    })
 }
 
 /// The identifiability of the unknowns whose columns are described by `columns`, from a
@@ -129,7 +137,13 @@ pub fn analyse_identifiability(
     geometry: &Geometry,
     rcond: f64,
 ) -> Identifiability {
-    identifiability_from(scaled_svd(jacobian).as_ref(), jacobian.ncols(), columns, geometry, rcond)
+    identifiability_from(
+        scaled_svd(jacobian).as_ref(),
+        jacobian.ncols(),
+        columns,
+        geometry,
+        rcond,
+    )
 }
 
 /// Identifiability and uncertainty at a solution, from one SVD of the scaled Jacobian.
@@ -143,7 +157,13 @@ pub fn analyse_solution(
     let svd = scaled_svd(jacobian);
     (
         identifiability_from(svd.as_ref(), jacobian.ncols(), columns, geometry, rcond),
-        uncertainty_from(svd.as_ref(), jacobian.nrows(), jacobian.ncols(), residuals, rcond),
+        uncertainty_from(
+            svd.as_ref(),
+            jacobian.nrows(),
+            jacobian.ncols(),
+            residuals,
+            rcond,
+        ),
     )
 }
 
@@ -165,21 +185,47 @@ fn identifiability_from(
     let s = &svd.singular_values;
     let s_max = s.first().copied().unwrap_or(0.0);
     let rank = s.iter().filter(|&&v| v > rcond * s_max).count();
-    let condition_number = if rank == n && n > 0 { s_max / s[n - 1] } else { f64::INFINITY };
+    let condition_number = if rank == n && n > 0 {
+        s_max / s[n - 1]
+    } else {
+        f64::INFINITY
+    };
     // Null directions in parameter space: delta = D^-1 v for the right singular vectors of the
     // zero singular values (also those missing when m < n).
-    let null: Vec<Vec<f64>> =
-        (rank..n).map(|k| (0..n).map(|i| svd.v[(i, k)] / svd.scales[i]).collect()).collect();
+    let null: Vec<Vec<f64>> = (rank..n)
+        .map(|k| (0..n).map(|i| svd.v[(i, k)] / svd.scales[i]).collect())
+        .collect();
     let null_space = name_null_space(null, columns, geometry);
-    Identifiability { rank, condition_number, singular_values: s.clone(), null_space }
+    Identifiability {
+        rank,
+        condition_number,
+        singular_values: s.clone(),
+        null_space,
+    }
 }
 
 /// The covariance of the estimates at the optimum, sigma^2 (J^T J)^+, from the scaled SVD.
-pub fn estimate_uncertainty(jacobian: MatRef<'_, f64>, residuals: &[f64], rcond: f64) -> Uncertainty {
-    uncertainty_from(scaled_svd(jacobian).as_ref(), jacobian.nrows(), jacobian.ncols(), residuals, rcond)
+pub fn estimate_uncertainty(
+    jacobian: MatRef<'_, f64>,
+    residuals: &[f64],
+    rcond: f64,
+) -> Uncertainty {
+    uncertainty_from(
+        scaled_svd(jacobian).as_ref(),
+        jacobian.nrows(),
+        jacobian.ncols(),
+        residuals,
+        rcond,
+    )
 }
 
-fn uncertainty_from(svd: Option<&ScaledSvd>, m: usize, n: usize, residuals: &[f64], rcond: f64) -> Uncertainty {
+fn uncertainty_from(
+    svd: Option<&ScaledSvd>,
+    m: usize,
+    n: usize,
+    residuals: &[f64],
+    rcond: f64,
+) -> Uncertainty {
     let degrees_of_freedom = m.saturating_sub(n);
     let rss: f64 = residuals.iter().map(|r| r * r).sum();
     let sigma = (degrees_of_freedom > 0).then(|| (rss / degrees_of_freedom as f64).sqrt());
@@ -208,7 +254,11 @@ fn uncertainty_from(svd: Option<&ScaledSvd>, m: usize, n: usize, residuals: &[f6
     let variance = sigma.map_or(f64::NAN, |s| s * s);
     let std: Vec<f64> = (0..n).map(|i| (variance * cov[i][i]).sqrt()).collect();
     let correlation: Vec<Vec<f64>> = (0..n)
-        .map(|i| (0..n).map(|j| cov[i][j] / (cov[i][i] * cov[j][j]).sqrt()).collect())
+        .map(|i| {
+            (0..n)
+                .map(|j| cov[i][j] / (cov[i][i] * cov[j][j]).sqrt())
+                .collect()
+        })
         .collect();
     let mut strong_correlations: Vec<(usize, usize, f64)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
@@ -216,7 +266,13 @@ fn uncertainty_from(svd: Option<&ScaledSvd>, m: usize, n: usize, residuals: &[f6
         .filter(|(_, _, rho)| rho.abs() > 0.95)
         .collect();
     strong_correlations.sort_by(|a, b| b.2.abs().total_cmp(&a.2.abs()));
-    Uncertainty { sigma, degrees_of_freedom, std, correlation, strong_correlations }
+    Uncertainty {
+        sigma,
+        degrees_of_freedom,
+        std,
+        correlation,
+        strong_correlations,
+    }
 }
 
 /// The rigid motions of the base that distance data cannot see: translations along x0, y0, z0
@@ -241,7 +297,11 @@ fn rigid_motion_generators(geometry: &Geometry) -> [([f64; PARAMETER_COUNT], &'s
 
 /// Puts a null-space basis in reduced row-echelon form, so each combination leads with one
 /// parameter, and names what each means.
-fn name_null_space(basis: Vec<Vec<f64>>, columns: &[ColumnInfo], geometry: &Geometry) -> Vec<NullCombination> {
+fn name_null_space(
+    basis: Vec<Vec<f64>>,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+) -> Vec<NullCombination> {
     let n = columns.len();
     let mut rows = basis;
     let mut pivots = Vec::new();
@@ -250,7 +310,8 @@ fn name_null_space(basis: Vec<Vec<f64>>, columns: &[ColumnInfo], geometry: &Geom
         if row == rows.len() {
             break;
         }
-        let best = (row..rows.len()).max_by(|&a, &b| rows[a][col].abs().total_cmp(&rows[b][col].abs()));
+        let best =
+            (row..rows.len()).max_by(|&a, &b| rows[a][col].abs().total_cmp(&rows[b][col].abs()));
         let Some(best) = best else { break };
         let scale = rows.iter().flatten().fold(0.0_f64, |m, v| m.max(v.abs()));
         if rows[best][col].abs() <= 1e-8 * scale {
@@ -298,7 +359,11 @@ fn name_null_space(basis: Vec<Vec<f64>>, columns: &[ColumnInfo], geometry: &Geom
             } else {
                 describe_direction(&full, &generators)
             };
-            NullCombination { terms, expression, meaning }
+            NullCombination {
+                terms,
+                expression,
+                meaning,
+            }
         })
         .collect()
 }
@@ -308,9 +373,16 @@ fn format_terms(terms: &[(String, f64)]) -> String {
     for (k, (name, c)) in terms.iter().enumerate() {
         let sign = if *c < 0.0 { "-" } else { "+" };
         let magnitude = c.abs();
-        let coefficient = if (magnitude - 1.0).abs() < 1e-6 { String::new() } else { format!("{magnitude:.4} ") };
+        let coefficient = if (magnitude - 1.0).abs() < 1e-6 {
+            String::new()
+        } else {
+            format!("{magnitude:.4} ")
+        };
         if k == 0 {
-            out.push_str(&format!("{}{coefficient}{name}", if *c < 0.0 { "-" } else { "" }));
+            out.push_str(&format!(
+                "{}{coefficient}{name}",
+                if *c < 0.0 { "-" } else { "" }
+            ));
         } else {
             out.push_str(&format!(" {sign} {coefficient}{name}"));
         }
@@ -319,7 +391,10 @@ fn format_terms(terms: &[(String, f64)]) -> String {
 }
 
 /// Whether a direction of parameter space is a rigid motion of the base, and which.
-fn describe_direction(direction: &[f64; PARAMETER_COUNT], generators: &[([f64; PARAMETER_COUNT], &'static str); 4]) -> String {
+fn describe_direction(
+    direction: &[f64; PARAMETER_COUNT],
+    generators: &[([f64; PARAMETER_COUNT], &'static str); 4],
+) -> String {
     // Least squares of the direction on the generators (4 x 4 normal equations).
     let g = nalgebra::SMatrix::<f64, PARAMETER_COUNT, 4>::from_fn(|r, c| generators[c].0[r]);
     let d = nalgebra::SVector::<f64, PARAMETER_COUNT>::from_column_slice(direction);
@@ -334,6 +409,10 @@ fn describe_direction(direction: &[f64; PARAMETER_COUNT], generators: &[([f64; P
         .filter(|&c| coefficients[c].abs() * g.column(c).norm() > 1e-6 * d.norm())
         .map(|c| generators[c].1)
         .collect();
-    let motion = if parts.len() == 1 { format!("a {} of the whole base", parts[0]) } else { format!("a rigid motion of the whole base ({})", parts.join(" + ")) };
+    let motion = if parts.len() == 1 {
+        format!("a {} of the whole base", parts[0])
+    } else {
+        format!("a rigid motion of the whole base ({})", parts.join(" + "))
+    };
     format!("{motion} is invisible to distances: fix one of these parameters")
 }

@@ -5,7 +5,9 @@ use faer::Mat;
 use par4_model::{Geometry, Joints, Pose};
 
 use crate::distances::{DistanceProblem, cold_poses};
-use crate::identifiability::{DEFAULT_RANK_RCOND, Identifiability, Uncertainty, analyse_identifiability, analyse_solution};
+use crate::identifiability::{
+    DEFAULT_RANK_RCOND, Identifiability, Uncertainty, analyse_identifiability, analyse_solution,
+};
 use crate::solver::{LeastSquaresProblem, LmOptions, LmReport, levenberg_marquardt};
 use crate::{IdentifyError, ParameterSelection};
 
@@ -25,7 +27,10 @@ impl Default for IdentifyOptions {
     fn default() -> Self {
         Self {
             selection: ParameterSelection::paper_default(),
-            solver: LmOptions { rank_rcond: DEFAULT_RANK_RCOND, ..LmOptions::default() },
+            solver: LmOptions {
+                rank_rcond: DEFAULT_RANK_RCOND,
+                ..LmOptions::default()
+            },
             rank_rcond: DEFAULT_RANK_RCOND,
         }
     }
@@ -46,7 +51,11 @@ impl ResidualStats {
     /// The statistics of `residuals` (zeros for an empty slice).
     pub fn of(residuals: &[f64]) -> Self {
         if residuals.is_empty() {
-            return Self { rms_mm: 0.0, max_mm: 0.0, mean_mm: 0.0 };
+            return Self {
+                rms_mm: 0.0,
+                max_mm: 0.0,
+                mean_mm: 0.0,
+            };
         }
         let n = residuals.len() as f64;
         Self {
@@ -94,7 +103,11 @@ pub struct Identification {
 impl Identification {
     /// Sum of squared distance residuals at the solution (mm^2).
     pub fn sum_of_squares(&self) -> f64 {
-        self.model_distances_after.iter().zip(&self.measured_distances).map(|(n, r)| (n - r).powi(2)).sum()
+        self.model_distances_after
+            .iter()
+            .zip(&self.measured_distances)
+            .map(|(n, r)| (n - r).powi(2))
+            .sum()
     }
 }
 
@@ -123,7 +136,10 @@ pub(crate) fn validate_inputs(
     }
     let residuals = pairs.len() * residuals_per_pair;
     if residuals < parameters {
-        return Err(IdentifyError::TooFewResiduals { residuals, parameters });
+        return Err(IdentifyError::TooFewResiduals {
+            residuals,
+            parameters,
+        });
     }
     Ok(())
 }
@@ -150,15 +166,22 @@ pub fn identify_distances(
     let m = pairs.len();
 
     let mut residuals_before = vec![0.0; m];
-    problem
-        .residuals(&x0, &mut residuals_before)
-        .map_err(|_| IdentifyError::Invalid("the nominal geometry cannot be evaluated at the measured joints".into()))?;
+    problem.residuals(&x0, &mut residuals_before).map_err(|_| {
+        IdentifyError::Invalid(
+            "the nominal geometry cannot be evaluated at the measured joints".into(),
+        )
+    })?;
     let model_distances_before = problem_distances(&residuals_before, problem.measured());
     let mut jacobian = Mat::<f64>::zeros(m, n);
     problem
         .jacobian(&x0, jacobian.as_mut())
         .map_err(|_| IdentifyError::Invalid("a pose of the nominal geometry is singular".into()))?;
-    let identifiability_before = analyse_identifiability(jacobian.as_ref(), &selection.columns(), nominal, options.rank_rcond);
+    let identifiability_before = analyse_identifiability(
+        jacobian.as_ref(),
+        &selection.columns(),
+        nominal,
+        options.rank_rcond,
+    );
     if !identifiability_before.is_full_rank() && !options.solver.allow_rank_deficient {
         return Err(IdentifyError::RankDeficient {
             rank: identifiability_before.rank,
@@ -167,7 +190,10 @@ pub fn identify_distances(
         });
     }
 
-    let solver_options = LmOptions { rank_rcond: options.rank_rcond, ..options.solver };
+    let solver_options = LmOptions {
+        rank_rcond: options.rank_rcond,
+        ..options.solver
+    };
     let result = levenberg_marquardt(&mut problem, &x0, &solver_options);
     let geometry = Geometry::from_vector(&selection.insert(&nominal.to_vector(), &result.x))?;
 
@@ -176,10 +202,17 @@ pub fn identify_distances(
     let evaluated = problem.residuals(&result.x, &mut residuals_after).is_ok()
         && problem.jacobian(&result.x, jacobian.as_mut()).is_ok();
     if !evaluated {
-        return Err(IdentifyError::Invalid("the identified geometry cannot be evaluated at the measured joints".into()));
+        return Err(IdentifyError::Invalid(
+            "the identified geometry cannot be evaluated at the measured joints".into(),
+        ));
     }
-    let (identifiability_after, uncertainty) =
-        analyse_solution(jacobian.as_ref(), &residuals_after, &selection.columns(), &geometry, options.rank_rcond);
+    let (identifiability_after, uncertainty) = analyse_solution(
+        jacobian.as_ref(),
+        &residuals_after,
+        &selection.columns(),
+        &geometry,
+        options.rank_rcond,
+    );
     Ok(Identification {
         nominal: *nominal,
         geometry,

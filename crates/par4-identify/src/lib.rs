@@ -15,13 +15,13 @@ mod pairs;
 mod registration;
 
 pub use measurements::{
-    AngleUnit, ColumnMap, CsvFormat, Delimiter, JointLogFormat, Joined, LengthUnit, Measurement,
+    AngleUnit, ColumnMap, CsvFormat, Delimiter, Joined, JointLogFormat, LengthUnit, Measurement,
     Measurements, REPEAT_JOINT_TOLERANCE_RAD, TrackerExportFormat, TrackerPoint, Unmatched,
     join_by_name, join_by_name_with, parse_joint_log, parse_measurements, parse_tracker_export,
     read_joint_log, read_measurements, read_tracker_export,
 };
 pub use pairs::{PairSelection, parse_pairs, read_pairs};
-pub use registration::{RigidTransform, Registration, register_points};
+pub use registration::{Registration, RigidTransform, register_points};
 
 mod distances;
 mod identifiability;
@@ -31,8 +31,8 @@ mod selection;
 
 pub use distances::{DistanceProblem, cold_poses, measured_distances};
 pub use identifiability::{
-    ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty, analyse_identifiability,
-    analyse_solution, estimate_uncertainty,
+    ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
+    analyse_identifiability, analyse_solution, estimate_uncertainty,
 };
 pub use identify::{Identification, IdentifyOptions, ResidualStats, identify_distances};
 pub use positions::{FRAME_PARAMETER_NAMES, PositionIdentification, identify_positions};

@@ -12,14 +12,30 @@ use crate::solver::{EvaluationFailed, LeastSquaresProblem, LmOptions, levenberg_
 use crate::{IdentifyError, ParameterSelection, RigidTransform, register_points};
 
 /// Names of the six frame unknowns, after the selected geometric parameters.
-pub const FRAME_PARAMETER_NAMES: [&str; 6] = ["frame_phi", "frame_gamma", "frame_psi", "frame_ox", "frame_oy", "frame_oz"];
+pub const FRAME_PARAMETER_NAMES: [&str; 6] = [
+    "frame_phi",
+    "frame_gamma",
+    "frame_psi",
+    "frame_ox",
+    "frame_oy",
+    "frame_oz",
+];
 
 fn rot(axis: usize, a: f64) -> (Matrix3<f64>, Matrix3<f64>) {
     let (s, c) = a.sin_cos();
     match axis {
-        0 => (Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c), Matrix3::new(0.0, 0.0, 0.0, 0.0, -s, -c, 0.0, c, -s)),
-        1 => (Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c), Matrix3::new(-s, 0.0, c, 0.0, 0.0, 0.0, -c, 0.0, -s)),
-        _ => (Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0), Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0)),
+        0 => (
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c),
+            Matrix3::new(0.0, 0.0, 0.0, 0.0, -s, -c, 0.0, c, -s),
+        ),
+        1 => (
+            Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c),
+            Matrix3::new(-s, 0.0, c, 0.0, 0.0, 0.0, -c, 0.0, -s),
+        ),
+        _ => (
+            Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
+            Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0),
+        ),
     }
 }
 
@@ -63,12 +79,15 @@ impl LeastSquaresProblem for PositionProblem<'_> {
 
     fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed> {
         let (k, frame) = self.split(x);
-        let geometry = Geometry::from_vector(&self.selection.insert(&self.base, k)).map_err(|_| EvaluationFailed)?;
+        let geometry = Geometry::from_vector(&self.selection.insert(&self.base, k))
+            .map_err(|_| EvaluationFailed)?;
         let model = geometry.kinematics();
         let [r, ..] = frame_rotation(frame[0], frame[1], frame[2]);
         let origin = Vector3::new(frame[3], frame[4], frame[5]);
         for (i, q) in self.joints.iter().enumerate() {
-            let (pose, sign) = model.fkm_with_mode(q, &self.accepted_poses[i]).map_err(|_| EvaluationFailed)?;
+            let (pose, sign) = model
+                .fkm_with_mode(q, &self.accepted_poses[i])
+                .map_err(|_| EvaluationFailed)?;
             if sign != self.assembly_signs[i] {
                 return Err(EvaluationFailed);
             }
@@ -82,7 +101,11 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         Ok(())
     }
 
-    fn jacobian(&mut self, x: &[f64], mut jacobian: MatMut<'_, f64>) -> Result<(), EvaluationFailed> {
+    fn jacobian(
+        &mut self,
+        x: &[f64],
+        mut jacobian: MatMut<'_, f64>,
+    ) -> Result<(), EvaluationFailed> {
         std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
         self.trial_poses.copy_from_slice(&self.accepted_poses);
         let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
@@ -93,7 +116,9 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         let mut full = [[0.0; PARAMETER_COUNT]; 4];
         for (i, q) in self.joints.iter().enumerate() {
             let pose = &self.accepted_poses[i];
-            model.pose_sensitivity_into(pose, q, &mut full).map_err(|_| EvaluationFailed)?;
+            model
+                .pose_sensitivity_into(pose, q, &mut full)
+                .map_err(|_| EvaluationFailed)?;
             let p = Vector3::from(pose.position());
             for (c, &col) in columns.iter().enumerate() {
                 let dp = r * Vector3::new(full[0][col], full[1][col], full[2][col]);
@@ -132,7 +157,10 @@ pub struct PositionIdentification {
 }
 
 fn point_errors(residuals: &[f64]) -> Vec<f64> {
-    residuals.chunks_exact(3).map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()).collect()
+    residuals
+        .chunks_exact(3)
+        .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
+        .collect()
 }
 
 /// Identifies K together with the tracker frame from the measured positions (eq. 22-25 used as
@@ -152,7 +180,10 @@ pub fn identify_positions(
     let n = selection.len() + 6;
     validate_inputs(joints, points, &[], 0, 0)?;
     if 3 * points.len() < n {
-        return Err(IdentifyError::TooFewResiduals { residuals: 3 * points.len(), parameters: n });
+        return Err(IdentifyError::TooFewResiduals {
+            residuals: 3 * points.len(),
+            parameters: n,
+        });
     }
     let start = cold_poses(nominal, joints, ids)?;
     let model_points: Vec<[f64; 3]> = start.iter().map(|p| p.position()).collect();
@@ -163,8 +194,11 @@ pub fn identify_positions(
     x0.extend_from_slice(&[phi, gamma, psi, t.x, t.y, t.z]);
 
     let nominal_model = nominal.kinematics();
-    let assembly_signs =
-        joints.iter().zip(&start).map(|(q, p)| nominal_model.assembly_sign(p, q)).collect();
+    let assembly_signs = joints
+        .iter()
+        .zip(&start)
+        .map(|(q, p)| nominal_model.assembly_sign(p, q))
+        .collect();
     let mut problem = PositionProblem {
         base: nominal.to_vector(),
         selection,
@@ -178,21 +212,39 @@ pub fn identify_positions(
     let m = problem.residual_count();
     let mut columns = selection.columns();
     for (k, name) in FRAME_PARAMETER_NAMES.iter().enumerate() {
-        let kind = if k < 3 { ParameterKind::Angle } else { ParameterKind::Length };
-        columns.push(ColumnInfo { name: (*name).to_owned(), kind, geometry_index: None });
+        let kind = if k < 3 {
+            ParameterKind::Angle
+        } else {
+            ParameterKind::Length
+        };
+        columns.push(ColumnInfo {
+            name: (*name).to_owned(),
+            kind,
+            geometry_index: None,
+        });
     }
 
     let mut residuals_before = vec![0.0; m];
-    problem
-        .residuals(&x0, &mut residuals_before)
-        .map_err(|_| IdentifyError::Invalid("the nominal geometry cannot be evaluated at the measured joints".into()))?;
-    let distances_before: Vec<f64> =
-        pairs.iter().map(|&(a, b)| distance(problem.trial_poses[a].position(), problem.trial_poses[b].position())).collect();
+    problem.residuals(&x0, &mut residuals_before).map_err(|_| {
+        IdentifyError::Invalid(
+            "the nominal geometry cannot be evaluated at the measured joints".into(),
+        )
+    })?;
+    let distances_before: Vec<f64> = pairs
+        .iter()
+        .map(|&(a, b)| {
+            distance(
+                problem.trial_poses[a].position(),
+                problem.trial_poses[b].position(),
+            )
+        })
+        .collect();
     let mut jacobian = Mat::<f64>::zeros(m, n);
     problem
         .jacobian(&x0, jacobian.as_mut())
         .map_err(|_| IdentifyError::Invalid("a pose of the nominal geometry is singular".into()))?;
-    let identifiability_before = analyse_identifiability(jacobian.as_ref(), &columns, nominal, options.rank_rcond);
+    let identifiability_before =
+        analyse_identifiability(jacobian.as_ref(), &columns, nominal, options.rank_rcond);
     if !identifiability_before.is_full_rank() && !options.solver.allow_rank_deficient {
         return Err(IdentifyError::RankDeficient {
             rank: identifiability_before.rank,
@@ -200,21 +252,40 @@ pub fn identify_positions(
             combinations: identifiability_before.describe_null_space(),
         });
     }
-    let solver_options = LmOptions { rank_rcond: options.rank_rcond, ..options.solver };
+    let solver_options = LmOptions {
+        rank_rcond: options.rank_rcond,
+        ..options.solver
+    };
     let result = levenberg_marquardt(&mut problem, &x0, &solver_options);
     let (k, frame) = problem.split(&result.x);
     let geometry = Geometry::from_vector(&selection.insert(&nominal.to_vector(), k))?;
     let mut residuals_after = vec![0.0; m];
-    if problem.residuals(&result.x, &mut residuals_after).is_err() || problem.jacobian(&result.x, jacobian.as_mut()).is_err() {
-        return Err(IdentifyError::Invalid("the identified geometry cannot be evaluated at the measured joints".into()));
+    if problem.residuals(&result.x, &mut residuals_after).is_err()
+        || problem.jacobian(&result.x, jacobian.as_mut()).is_err()
+    {
+        return Err(IdentifyError::Invalid(
+            "the identified geometry cannot be evaluated at the measured joints".into(),
+        ));
     }
-    let (identifiability_after, uncertainty) =
-        analyse_solution(jacobian.as_ref(), &residuals_after, &columns, &geometry, options.rank_rcond);
+    let (identifiability_after, uncertainty) = analyse_solution(
+        jacobian.as_ref(),
+        &residuals_after,
+        &columns,
+        &geometry,
+        options.rank_rcond,
+    );
     let measured = measured_distances(points, pairs);
     let poses = problem.accepted_poses.clone();
-    let distances_after: Vec<f64> =
-        pairs.iter().map(|&(a, b)| distance(poses[a].position(), poses[b].position())).collect();
-    let diff = |d: &[f64]| d.iter().zip(&measured).map(|(a, b)| a - b).collect::<Vec<_>>();
+    let distances_after: Vec<f64> = pairs
+        .iter()
+        .map(|&(a, b)| distance(poses[a].position(), poses[b].position()))
+        .collect();
+    let diff = |d: &[f64]| {
+        d.iter()
+            .zip(&measured)
+            .map(|(a, b)| a - b)
+            .collect::<Vec<_>>()
+    };
     let identification = Identification {
         nominal: *nominal,
         geometry,
@@ -233,7 +304,12 @@ pub fn identify_positions(
     };
     Ok(PositionIdentification {
         identification,
-        frame: RigidTransform::from_euler_zyx(frame[0], frame[1], frame[2], [frame[3], frame[4], frame[5]]),
+        frame: RigidTransform::from_euler_zyx(
+            frame[0],
+            frame[1],
+            frame[2],
+            [frame[3], frame[4], frame[5]],
+        ),
         positions_before: ResidualStats::of(&point_errors(&residuals_before)),
         positions_after: ResidualStats::of(&point_errors(&residuals_after)),
     })

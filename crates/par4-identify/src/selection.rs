@@ -1,4 +1,6 @@
-use par4_model::{Geometry, PARAMETER_COUNT, PARAMETER_NAMES, ParameterKind, parameter_index, parameter_kind};
+use par4_model::{
+    Geometry, PARAMETER_COUNT, PARAMETER_NAMES, ParameterKind, parameter_index, parameter_kind,
+};
 
 use crate::IdentifyError;
 
@@ -19,12 +21,18 @@ impl ParameterSelection {
     /// (hypothesis iii, orthogonal motor axes).
     pub fn paper_default() -> Self {
         let excluded = ["xp0", "yp0", "zp0", "alpha0", "alpha1", "alpha2", "alpha3"];
-        Self { indices: (0..PARAMETER_COUNT).filter(|&i| !excluded.contains(&PARAMETER_NAMES[i])).collect() }
+        Self {
+            indices: (0..PARAMETER_COUNT)
+                .filter(|&i| !excluded.contains(&PARAMETER_NAMES[i]))
+                .collect(),
+        }
     }
 
     /// All 29 parameters (rank deficient for distance data: see [`crate::identifiability`]).
     pub fn all() -> Self {
-        Self { indices: (0..PARAMETER_COUNT).collect() }
+        Self {
+            indices: (0..PARAMETER_COUNT).collect(),
+        }
     }
 
     /// A selection from names such as `["arm0", "forearm0", "h"]`; sorted into vector order.
@@ -32,15 +40,20 @@ impl ParameterSelection {
         let mut indices = Vec::with_capacity(names.len());
         for name in names {
             let name = name.as_ref();
-            let index =
-                parameter_index(name).ok_or_else(|| IdentifyError::UnknownParameter { name: name.to_owned() })?;
+            let index = parameter_index(name).ok_or_else(|| IdentifyError::UnknownParameter {
+                name: name.to_owned(),
+            })?;
             if indices.contains(&index) {
-                return Err(IdentifyError::DuplicateParameter { name: name.to_owned() });
+                return Err(IdentifyError::DuplicateParameter {
+                    name: name.to_owned(),
+                });
             }
             indices.push(index);
         }
         if indices.is_empty() {
-            return Err(IdentifyError::Invalid("the parameter selection is empty".to_owned()));
+            return Err(IdentifyError::Invalid(
+                "the parameter selection is empty".to_owned(),
+            ));
         }
         indices.sort_unstable();
         Ok(Self { indices })

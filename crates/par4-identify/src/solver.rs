@@ -8,24 +8,25 @@
 //!   (see [`factor`]). The LM subproblem is solved in closed form in that basis with MINPACK's
 //!   safeguarded Newton iteration on lambda (see [`lmpar`]). Singular values below
 //!   `rank_rcond * s_max` are truncated, which makes every step minimum-norm (in the `D` norm)
-//!   within the identifiable subspace: unidentifiable parameter combinations keep their starting
-//!   values instead of drifting, which MINPACK's column-pivoted QR does not guarantee.
+//!   within the identifiable subspace of the current Jacobian: a step never moves along an
+//!   unidentifiable direction, so on a linear problem the unidentifiable combinations keep their
+//!   starting values exactly (MINPACK's column-pivoted QR gives basic solutions instead).
 //! * **Actual reduction.** `||r||^2 - ||r_new||^2` is evaluated as
 //!   `sum (r_i - r_new_i)(r_i + r_new_i)` with compensated summation instead of
-//!   `1 - (||r_new|| / ||r||)^2`. The latter cannot see a reduction below `eps ||r||^2`, i.e. it
-//!   stops resolving x at `||J dx|| ~ sqrt(eps) ||r||` on large-residual problems; the product
-//!   form resolves it at `||J dx|| ~ eps ||r||`, which is what lets the solver land on the
-//!   least-squares optimum to full precision. Sums of squares are likewise compensated, so the
-//!   reported costs are accurate to a few ulps independently of m, and a step is never accepted
-//!   while the computed sum of squares went up (so `cost_history` is non-increasing).
+//!   `1 - (||r_new|| / ||r||)^2`, which cannot represent a reduction below about
+//!   `eps ||r||^2`. This takes the cancellation of subtracting two nearly equal costs out of the
+//!   ratio test; what is left near the optimum is the rounding of the residuals themselves,
+//!   which no acceptance test can see through. Sums of squares are also compensated (accurate to
+//!   a few ulps for any m), and a step whose computed sum of squares went up is never accepted,
+//!   so `cost_history` is non-increasing as reported.
 //! * **Failed evaluations.** A trial point where the problem cannot be evaluated (or returns a
 //!   non-finite sum of squares) is rejected and the radius shrinks to a quarter of the failed
 //!   step's length, so the same point is never tried twice (MINPACK's update for a cost increase
 //!   can leave the radius above a small Gauss-Newton step and retry it). The run ends with
 //!   [`Termination::NoProgress`] when the radius collapses during such a streak.
 //! * **Iteration limit.** `max_iterations` bounds Jacobian evaluations (MINPACK bounds function
-//!   evaluations); the inner loop always terminates because every rejection at least halves the
-//!   radius.
+//!   evaluations). The inner loop needs no limit: every rejection at least halves the radius, so
+//!   the ftol, xtol or machine-precision tests end it.
 //! * **Stringent tolerances.** MINPACK's "tolerance too small" outcomes (info 6, 7, 8) mean the
 //!   corresponding criterion was met at machine precision and are reported as `Ftol`, `Xtol` and
 //!   `Gtol`.
@@ -80,7 +81,8 @@ pub struct LmOptions {
     /// of the scaled x is at most about `xtol` (MINPACK meaning). Default 1e-12.
     pub xtol: f64,
     /// Stop when the largest cosine between the residual vector and a Jacobian column is at most
-    /// `gtol` (MINPACK meaning). Default 0.0, which only fires for an exactly zero gradient.
+    /// `gtol` (MINPACK meaning). Default 0.0: off, except that a cosine at machine precision
+    /// still ends the run (MINPACK's "gtol is too small" outcome, reported as `Gtol`).
     pub gtol: f64,
     /// Maximum number of outer iterations, i.e. Jacobian evaluations. Default 200.
     pub max_iterations: usize,
@@ -113,7 +115,11 @@ impl Default for LmOptions {
 
 impl LmOptions {
     fn validate(&self) {
-        for (name, value) in [("ftol", self.ftol), ("xtol", self.xtol), ("gtol", self.gtol)] {
+        for (name, value) in [
+            ("ftol", self.ftol),
+            ("xtol", self.xtol),
+            ("gtol", self.gtol),
+        ] {
             assert!(
                 value.is_finite() && value >= 0.0,
                 "LmOptions::{name} must be finite and non-negative, got {value}"
@@ -342,8 +348,16 @@ pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
     workspace: &mut LmWorkspace,
 ) -> LmResult {
     let (m, n) = (problem.residual_count(), problem.parameter_count());
-    assert!(m > 0 && n > 0, "the problem must have residuals and parameters (m = {m}, n = {n})");
-    assert_eq!(x0.len(), n, "x0 has {} entries but the problem has {n} parameters", x0.len());
+    assert!(
+        m > 0 && n > 0,
+        "the problem must have residuals and parameters (m = {m}, n = {n})"
+    );
+    assert_eq!(
+        x0.len(),
+        n,
+        "x0 has {} entries but the problem has {n} parameters",
+        x0.len()
+    );
     options.validate();
     if workspace.shape() != (m, n) {
         *workspace = LmWorkspace::new(m, n);
@@ -609,7 +623,8 @@ impl Run<'_> {
                 }
 
                 // MINPACK's convergence tests.
-                let ftol_met = actred.abs() <= opts.ftol && prered <= opts.ftol && 0.5 * ratio <= 1.0;
+                let ftol_met =
+                    actred.abs() <= opts.ftol && prered <= opts.ftol && 0.5 * ratio <= 1.0;
                 let xtol_met = delta <= opts.xtol * xnorm;
                 // A radius that collapsed while trial points kept failing is not convergence.
                 let collapsed_on_failures = failures_since_accept > 0;
@@ -742,7 +757,10 @@ mod tests {
         let expected = 2.0 * u - u * u;
         assert_eq!(sum_of_squares(&r) - sum_of_squares(&r_new), 0.0);
         let red = reduction(&r, &r_new);
-        assert!((red - expected).abs() <= 1e-15 * expected, "{red} vs {expected}");
+        assert!(
+            (red - expected).abs() <= 1e-15 * expected,
+            "{red} vs {expected}"
+        );
     }
 
     #[test]
@@ -779,6 +797,10 @@ mod tests {
         ] {
             assert!(!t.converged(), "{t:?}");
         }
-        assert!(Termination::RankDeficient { rank: 3 }.to_string().contains("rank 3"));
+        assert!(
+            Termination::RankDeficient { rank: 3 }
+                .to_string()
+                .contains("rank 3")
+        );
     }
 }

@@ -19,13 +19,16 @@ use rand_distr::StandardNormal;
 // Helpers
 // ------------------------------------------------------------------------------------------------
 
+type ResidualFn = Box<dyn FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>>;
+type JacobianFn = Box<dyn FnMut(&[f64], MatMut<'_, f64>)>;
+
 /// A problem given by its residual and Jacobian functions, with call bookkeeping that enforces
 /// the Jacobian contract of [`LeastSquaresProblem::jacobian`].
-struct Analytic<R, J> {
+struct Analytic {
     m: usize,
     n: usize,
-    residual_fn: R,
-    jacobian_fn: J,
+    residual_fn: ResidualFn,
+    jacobian_fn: JacobianFn,
     /// x of the most recent successful `residuals` call.
     last_success: Option<Vec<f64>>,
     /// Whether the most recent `residuals` call succeeded.
@@ -33,17 +36,18 @@ struct Analytic<R, J> {
     evaluated_points: Vec<Vec<f64>>,
 }
 
-impl<R, J> Analytic<R, J>
-where
-    R: FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    J: FnMut(&[f64], MatMut<'_, f64>),
-{
-    fn new(m: usize, n: usize, residual_fn: R, jacobian_fn: J) -> Self {
+impl Analytic {
+    fn new(
+        m: usize,
+        n: usize,
+        residual_fn: impl FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed> + 'static,
+        jacobian_fn: impl FnMut(&[f64], MatMut<'_, f64>) + 'static,
+    ) -> Self {
         Self {
             m,
             n,
-            residual_fn,
-            jacobian_fn,
+            residual_fn: Box::new(residual_fn),
+            jacobian_fn: Box::new(jacobian_fn),
             last_success: None,
             last_call_succeeded: false,
             evaluated_points: Vec::new(),
@@ -51,11 +55,7 @@ where
     }
 }
 
-impl<R, J> LeastSquaresProblem for Analytic<R, J>
-where
-    R: FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    J: FnMut(&[f64], MatMut<'_, f64>),
-{
+impl LeastSquaresProblem for Analytic {
     fn residual_count(&self) -> usize {
         self.m
     }
@@ -73,12 +73,23 @@ where
         outcome
     }
     fn jacobian(&mut self, x: &[f64], jacobian: MatMut<'_, f64>) -> Result<(), EvaluationFailed> {
-        assert!(self.last_call_succeeded, "jacobian called after a failed residual call");
-        assert_eq!(self.last_success.as_deref(), Some(x), "jacobian called away from the last residual point");
+        assert!(
+            self.last_call_succeeded,
+            "jacobian called after a failed residual call"
+        );
+        assert_eq!(
+            self.last_success.as_deref(),
+            Some(x),
+            "jacobian called away from the last residual point"
+        );
         assert_eq!(jacobian.shape(), (self.m, self.n));
         for j in 0..self.n {
             for i in 0..self.m {
-                assert_eq!(jacobian[(i, j)], 0.0, "the solver promises a zeroed Jacobian");
+                assert_eq!(
+                    jacobian[(i, j)],
+                    0.0,
+                    "the solver promises a zeroed Jacobian"
+                );
             }
         }
         (self.jacobian_fn)(x, jacobian);
@@ -86,8 +97,8 @@ where
     }
 }
 
-fn always<F: FnMut(&[f64], &mut [f64])>(
-    mut f: F,
+fn always(
+    mut f: impl FnMut(&[f64], &mut [f64]),
 ) -> impl FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed> {
     move |x, r| {
         f(x, r);
@@ -119,16 +130,14 @@ fn check_report_invariants<P: LeastSquaresProblem>(problem: &mut P, result: &LmR
     let mut r = vec![0.0; problem.residual_count()];
     problem.residuals(&result.x, &mut r).unwrap();
     assert_eq!(r, result.residuals);
+    // A naive sum of m squares is within m eps (relative) of the solver's compensated one.
     let ss = sum_of_squares(&r);
-    assert!((ss - report.final_sum_of_squares).abs() <= 1e-14 * ss.max(f64::MIN_POSITIVE));
+    let bound = r.len() as f64 * f64::EPSILON * ss.max(f64::MIN_POSITIVE);
+    assert!((ss - report.final_sum_of_squares).abs() <= bound);
 }
 
 /// Largest cosine between the residual vector and a Jacobian column (MINPACK's gtol measure).
-fn gradient_cosine<R, J>(problem: &mut Analytic<R, J>, x: &[f64]) -> f64
-where
-    R: FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    J: FnMut(&[f64], MatMut<'_, f64>),
-{
+fn gradient_cosine(problem: &mut Analytic, x: &[f64]) -> f64 {
     let mut r = vec![0.0; problem.m];
     problem.residuals(x, &mut r).unwrap();
     let mut jac = Mat::<f64>::zeros(problem.m, problem.n);
@@ -139,7 +148,11 @@ where
             let col = jac.col_as_slice(j);
             let dot: f64 = col.iter().zip(&r).map(|(a, b)| a * b).sum();
             let cnorm = sum_of_squares(col).sqrt();
-            if cnorm == 0.0 { 0.0 } else { (dot / (cnorm * rnorm)).abs() }
+            if cnorm == 0.0 {
+                0.0
+            } else {
+                (dot / (cnorm * rnorm)).abs()
+            }
         })
         .fold(0.0, f64::max)
 }
@@ -168,20 +181,15 @@ fn assert_relative(actual: &[f64], expected: &[f64], tolerance: f64) {
 
 /// Runs a nonlinear least-squares test problem from MGH with a nonzero minimum and checks the
 /// optimum against the references.
-#[allow(clippy::too_many_arguments)]
-fn check_nonzero_minimum<R, J>(
-    mut problem: Analytic<R, J>,
+fn check_nonzero_minimum(
+    mut problem: Analytic,
     x0: &[f64],
     published_ss: f64,
     published_digits: i32,
     exact_ss: f64,
-    exact_x: Option<&[f64]>,
+    exact_x: &[f64],
     max_iterations: usize,
-) -> LmResult
-where
-    R: FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    J: FnMut(&[f64], MatMut<'_, f64>),
-{
+) {
     let options = LmOptions {
         max_iterations,
         ..LmOptions::default()
@@ -202,10 +210,7 @@ where
     // ftol = 1e-12 bounds the predicted relative reduction, i.e. ||J dx|| <= 1e-6 ||r||; how
     // much x that leaves depends on the conditioning. Five significant digits hold for all of
     // these problems; MINPACK lmder with the same tolerances is 1.6e-6 away on Brown-Dennis.
-    if let Some(expected) = exact_x {
-        assert_relative(&result.x, expected, 1e-5);
-    }
-    result
+    assert_relative(&result.x, exact_x, 1e-5);
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -231,7 +236,11 @@ fn rosenbrock_reaches_the_zero_residual_minimum() {
     assert!(result.report.termination.converged(), "{:?}", result.report);
     check_report_invariants(&mut problem, &result);
     assert!((result.report.initial_sum_of_squares - 24.2).abs() < 1e-12);
-    assert!(result.report.final_sum_of_squares <= 1e-28, "{:?}", result.report);
+    assert!(
+        result.report.final_sum_of_squares <= 1e-28,
+        "{:?}",
+        result.report
+    );
     assert_relative(&result.x, &[1.0, 1.0], 1e-13);
 }
 
@@ -269,7 +278,11 @@ fn powell_singular_converges_to_the_origin_despite_the_singular_jacobian() {
     let ss = result.report.final_sum_of_squares;
     assert!(ss <= 1e-30, "{:?}", result.report);
     let xmax = result.x.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
-    assert!(xmax <= 10.0 * ss.powf(0.25).max(1e-300), "x = {:?}, SS = {ss:e}", result.x);
+    assert!(
+        xmax <= 10.0 * ss.powf(0.25).max(1e-300),
+        "x = {:?}, SS = {ss:e}",
+        result.x
+    );
 }
 
 #[test]
@@ -293,8 +306,8 @@ fn freudenstein_roth_finds_the_local_minimum_from_the_standard_start() {
         &[0.5, -2.0],
         48.9842,
         6,
-        48.984253679240021,
-        Some(&[11.412778986902094, -0.89680525327447652]),
+        48.98425367924002,
+        &[11.412778986902094, -0.8968052532744765],
         200,
     );
 }
@@ -334,8 +347,8 @@ fn bard() {
         &[1.0, 1.0, 1.0],
         8.21487e-3,
         6,
-        8.2148773065789748e-3,
-        Some(&[0.082410559749788932, 1.1330360920297216, 2.3436951786425371]),
+        0.008214877306578975,
+        &[0.08241055974978893, 1.1330360920297216, 2.343695178642537],
         200,
     );
 }
@@ -349,7 +362,8 @@ fn box_3d_reaches_the_zero_residual_minimum() {
         always(move |x, r| {
             for (i, ri) in r.iter_mut().enumerate() {
                 let t = t(i);
-                *ri = (-t * x[0]).exp() - (-t * x[1]).exp() - x[2] * ((-t).exp() - (-10.0 * t).exp());
+                *ri =
+                    (-t * x[0]).exp() - (-t * x[1]).exp() - x[2] * ((-t).exp() - (-10.0 * t).exp());
             }
         }),
         move |x, mut j| {
@@ -364,7 +378,11 @@ fn box_3d_reaches_the_zero_residual_minimum() {
     let result = levenberg_marquardt(&mut problem, &[0.0, 10.0, 20.0], &LmOptions::default());
     assert!(result.report.termination.converged(), "{:?}", result.report);
     check_report_invariants(&mut problem, &result);
-    assert!(result.report.final_sum_of_squares <= 1e-28, "{:?}", result.report);
+    assert!(
+        result.report.final_sum_of_squares <= 1e-28,
+        "{:?}",
+        result.report
+    );
     // MINPACK reaches the (1, 10, 1) member of the solution set from this start.
     assert_relative(&result.x, &[1.0, 10.0, 1.0], 1e-10);
 }
@@ -372,7 +390,9 @@ fn box_3d_reaches_the_zero_residual_minimum() {
 const KOWALIK_Y: [f64; 11] = [
     0.1957, 0.1947, 0.1735, 0.1600, 0.0844, 0.0627, 0.0456, 0.0342, 0.0323, 0.0235, 0.0246,
 ];
-const KOWALIK_U: [f64; 11] = [4.0, 2.0, 1.0, 0.5, 0.25, 0.167, 0.125, 0.1, 0.0833, 0.0714, 0.0625];
+const KOWALIK_U: [f64; 11] = [
+    4.0, 2.0, 1.0, 0.5, 0.25, 0.167, 0.125, 0.1, 0.0833, 0.0714, 0.0625,
+];
 
 #[test]
 fn kowalik_osborne() {
@@ -402,8 +422,13 @@ fn kowalik_osborne() {
         &[0.25, 0.39, 0.415, 0.39],
         3.07505e-4,
         6,
-        3.0750560384923743e-4,
-        Some(&[0.19280693457903785, 0.19128232873436696, 0.12305650692632065, 0.13606233068379484]),
+        0.00030750560384923745,
+        &[
+            0.19280693457903786,
+            0.19128232873436696,
+            0.12305650692632066,
+            0.13606233068379484,
+        ],
         200,
     );
 }
@@ -439,8 +464,8 @@ fn meyer() {
         &[0.02, 4000.0, 250.0],
         87.9458,
         6,
-        87.945855170851121,
-        Some(&[5.6096364710280525e-3, 6181.3463462863723, 345.22363462413650]),
+        87.94585517085112,
+        &[0.005609636471028053, 6181.346346286372, 345.2236346241365],
         200,
     );
 }
@@ -478,8 +503,13 @@ fn brown_dennis() {
         &[25.0, 5.0, -5.0, -1.0],
         85822.2,
         6,
-        85822.201626356345,
-        Some(&[-11.594439904762165, 13.203630051207204, -0.40343948817685952, 0.23677877445573630]),
+        85822.20162635634,
+        &[
+            -11.594439904762165,
+            13.203630051207204,
+            -0.40343948817685954,
+            0.2367787744557363,
+        ],
         1000,
     );
 }
@@ -519,14 +549,14 @@ fn osborne_1() {
         &[0.5, 1.5, -1.0, 0.01, 0.02],
         5.46489e-5,
         6,
-        5.4648946974829064e-5,
-        Some(&[
-            0.37541005210695204,
+        5.464894697482907e-05,
+        &[
+            0.37541005210695205,
             1.9358469127123674,
-            -1.4646871366134231,
-            0.012867534640057289,
-            0.022122699661672611,
-        ]),
+            -1.464687136613423,
+            0.012867534640057288,
+            0.02212269966167261,
+        ],
         200,
     );
 }
@@ -539,9 +569,15 @@ fn osborne_1() {
 /// right-hand side with a residual that is not small, so the optimum is a true least-squares one.
 fn random_linear_system(m: usize, n: usize, seed: u64) -> (Mat<f64>, Vec<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let scales: Vec<f64> = (0..n).map(|_| 10f64.powf(rng.random_range(-2.0..2.0))).collect();
-    let a = Mat::from_fn(m, n, |_, j| scales[j] * rng.sample::<f64, _>(StandardNormal));
-    let x_true: Vec<f64> = (0..n).map(|_| rng.sample::<f64, _>(StandardNormal)).collect();
+    let scales: Vec<f64> = (0..n)
+        .map(|_| 10f64.powf(rng.random_range(-2.0..2.0)))
+        .collect();
+    let a = Mat::from_fn(m, n, |_, j| {
+        scales[j] * rng.sample::<f64, _>(StandardNormal)
+    });
+    let x_true: Vec<f64> = (0..n)
+        .map(|_| rng.sample::<f64, _>(StandardNormal))
+        .collect();
     let b = (0..m)
         .map(|i| {
             let ax: f64 = (0..n).map(|j| a[(i, j)] * x_true[j]).sum();
@@ -558,13 +594,7 @@ fn direct_least_squares(a: &Mat<f64>, b: &[f64]) -> Vec<f64> {
     (0..a.ncols()).map(|j| x[(j, 0)]).collect()
 }
 
-fn linear_problem(
-    a: Mat<f64>,
-    b: Vec<f64>,
-) -> Analytic<
-    impl FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    impl FnMut(&[f64], MatMut<'_, f64>),
-> {
+fn linear_problem(a: Mat<f64>, b: Vec<f64>) -> Analytic {
     let (m, n) = a.shape();
     let a2 = a.clone();
     Analytic::new(
@@ -585,7 +615,11 @@ fn linear_problem(
 }
 
 fn relative_error(x: &[f64], reference: &[f64]) -> f64 {
-    let diff: f64 = x.iter().zip(reference).map(|(a, b)| (a - b) * (a - b)).sum();
+    let diff: f64 = x
+        .iter()
+        .zip(reference)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum();
     (diff / sum_of_squares(reference)).sqrt()
 }
 
@@ -603,7 +637,11 @@ fn check_linear(m: usize, n: usize, seed: u64) -> par4_identify::FactorizationCo
     assert!(result.report.termination.converged(), "{:?}", result.report);
     check_report_invariants(&mut problem, &result);
     let error = relative_error(&result.x, &reference);
-    assert!(error <= 1e-10, "m = {m}: relative error {error:e}, {:?}", result.report);
+    assert!(
+        error <= 1e-10,
+        "m = {m}: relative error {error:e}, {:?}",
+        result.report
+    );
     assert_eq!(result.report.rank, n);
     workspace.last_run_factorizations()
 }
@@ -611,13 +649,19 @@ fn check_linear(m: usize, n: usize, seed: u64) -> par4_identify::FactorizationCo
 #[test]
 fn linear_least_squares_through_the_qr_route_matches_a_direct_solve() {
     let counts = check_linear(100, 20, 1);
-    assert!(counts.qr > 0 && counts.gram == 0 && counts.gram_rejected == 0, "{counts:?}");
+    assert!(
+        counts.qr > 0 && counts.gram == 0 && counts.gram_rejected == 0,
+        "{counts:?}"
+    );
 }
 
 #[test]
 fn linear_least_squares_through_the_gram_route_matches_a_direct_solve() {
     let counts = check_linear(5000, 20, 2);
-    assert!(counts.gram > 0 && counts.qr == 0 && counts.gram_rejected == 0, "{counts:?}");
+    assert!(
+        counts.gram > 0 && counts.qr == 0 && counts.gram_rejected == 0,
+        "{counts:?}"
+    );
 }
 
 #[test]
@@ -628,8 +672,13 @@ fn gtol_stops_once_the_residual_is_orthogonal_to_the_jacobian() {
         gtol: 1e-8,
         ..LmOptions::default()
     };
-    let result = levenberg_marquardt(&mut problem, &vec![1.0; 20], &options);
-    assert_eq!(result.report.termination, Termination::Gtol, "{:?}", result.report);
+    let result = levenberg_marquardt(&mut problem, &[1.0; 20], &options);
+    assert_eq!(
+        result.report.termination,
+        Termination::Gtol,
+        "{:?}",
+        result.report
+    );
     assert!(gradient_cosine(&mut problem, &result.x) <= 1e-8);
 }
 
@@ -652,7 +701,11 @@ fn rank_deficient_jacobian_is_refused_before_any_step() {
         let x0 = [0.3, -0.2, 0.1];
         let result = levenberg_marquardt(&mut problem, &x0, &LmOptions::default());
         let report = &result.report;
-        assert_eq!(report.termination, Termination::RankDeficient { rank: 2 }, "m = {m}");
+        assert_eq!(
+            report.termination,
+            Termination::RankDeficient { rank: 2 },
+            "m = {m}"
+        );
         assert!(!report.termination.converged());
         assert_eq!(report.iterations, 1);
         assert_eq!(report.residual_evaluations, 1);
@@ -678,13 +731,22 @@ fn rank_deficient_problem_converges_to_the_minimum_norm_solution() {
 
         // From x0 = 0 the minimum-norm solution splits the sum evenly.
         let mut problem = linear_problem(a.clone(), b.clone());
-        let result = levenberg_marquardt_with_workspace(&mut problem, &[0.0; 3], &options, &mut workspace);
-        assert!(result.report.termination.converged(), "m = {m}: {:?}", result.report);
+        let result =
+            levenberg_marquardt_with_workspace(&mut problem, &[0.0; 3], &options, &mut workspace);
+        assert!(
+            result.report.termination.converged(),
+            "m = {m}: {:?}",
+            result.report
+        );
         assert_eq!(result.report.rank, 2);
         check_report_invariants(&mut problem, &result);
         let sum = reduced_solution[0];
         let expected = [0.5 * sum, reduced_solution[1], 0.5 * sum];
-        assert!(relative_error(&result.x, &expected) <= 1e-10, "m = {m}: {:?} vs {expected:?}", result.x);
+        assert!(
+            relative_error(&result.x, &expected) <= 1e-10,
+            "m = {m}: {:?} vs {expected:?}",
+            result.x
+        );
         let counts = workspace.last_run_factorizations();
         if m > 8 * 3 {
             // The Gram spectrum cannot resolve an exact null space: QR must have taken over.
@@ -693,10 +755,19 @@ fn rank_deficient_problem_converges_to_the_minimum_norm_solution() {
 
         // From elsewhere the unidentifiable difference x1 - x3 keeps its starting value.
         let x0 = [0.3, -0.2, -0.5];
-        let result = levenberg_marquardt_with_workspace(&mut problem, &x0, &options, &mut workspace);
-        assert!(result.report.termination.converged(), "m = {m}: {:?}", result.report);
+        let result =
+            levenberg_marquardt_with_workspace(&mut problem, &x0, &options, &mut workspace);
+        assert!(
+            result.report.termination.converged(),
+            "m = {m}: {:?}",
+            result.report
+        );
         let expected = [0.5 * (sum + 0.8), reduced_solution[1], 0.5 * (sum - 0.8)];
-        assert!(relative_error(&result.x, &expected) <= 1e-10, "m = {m}: {:?} vs {expected:?}", result.x);
+        assert!(
+            relative_error(&result.x, &expected) <= 1e-10,
+            "m = {m}: {:?} vs {expected:?}",
+            result.x
+        );
     }
 }
 
@@ -706,10 +777,7 @@ fn rank_deficient_problem_converges_to_the_minimum_norm_solution() {
 
 /// Exponential model `x1 exp(x0 t)` fitted to exact data from x = (1, 2), with the model declared
 /// unevaluable for x0 > 2. From x0 = (-1, 1) the Gauss-Newton step overshoots far past x0 = 2.
-fn exponential_with_invalid_region() -> Analytic<
-    impl FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    impl FnMut(&[f64], MatMut<'_, f64>),
-> {
+fn exponential_with_invalid_region() -> Analytic {
     let t: Vec<f64> = (1..=10).map(|i| 0.1 * i as f64).collect();
     let y: Vec<f64> = t.iter().map(|&t| 2.0 * t.exp()).collect();
     let t2 = t.clone();
@@ -741,7 +809,11 @@ fn trial_points_that_fail_to_evaluate_shrink_the_region_and_the_run_still_conver
     let result = levenberg_marquardt(&mut problem, &[-1.0, 1.0], &LmOptions::default());
     let report = &result.report;
     // The scenario is the intended one: the very first trial point is in the invalid region.
-    assert!(problem.evaluated_points[1][0] > 2.0, "{:?}", problem.evaluated_points[1]);
+    assert!(
+        problem.evaluated_points[1][0] > 2.0,
+        "{:?}",
+        problem.evaluated_points[1]
+    );
     assert!(report.failed_evaluations > 0);
     assert!(report.termination.converged(), "{report:?}");
     check_report_invariants(&mut problem, &result);
@@ -801,7 +873,10 @@ fn failure_at_x0_is_reported_without_any_further_call() {
         |_, _| unreachable!("no Jacobian without a successful residual evaluation"),
     );
     let result = levenberg_marquardt(&mut problem, &[1.0], &LmOptions::default());
-    assert_eq!(result.report.termination, Termination::InitialEvaluationFailed);
+    assert_eq!(
+        result.report.termination,
+        Termination::InitialEvaluationFailed
+    );
     assert!(!result.report.termination.converged());
     assert_eq!(result.x, [1.0]);
     assert_eq!(result.report.iterations, 0);
@@ -833,7 +908,10 @@ impl LeastSquaresProblem for FailingJacobian {
 #[test]
 fn jacobian_failure_is_reported_with_the_evaluated_point() {
     let result = levenberg_marquardt(&mut FailingJacobian, &[3.0], &LmOptions::default());
-    assert_eq!(result.report.termination, Termination::JacobianEvaluationFailed);
+    assert_eq!(
+        result.report.termination,
+        Termination::JacobianEvaluationFailed
+    );
     assert_eq!(result.x, [3.0]);
     assert_eq!(result.residuals, [2.0, 4.0]);
     assert_eq!(result.report.iterations, 1);
@@ -844,10 +922,7 @@ fn jacobian_failure_is_reported_with_the_evaluated_point() {
 // Limits and workspace reuse
 // ------------------------------------------------------------------------------------------------
 
-fn rosenbrock() -> Analytic<
-    impl FnMut(&[f64], &mut [f64]) -> Result<(), EvaluationFailed>,
-    impl FnMut(&[f64], MatMut<'_, f64>),
-> {
+fn rosenbrock() -> Analytic {
     Analytic::new(
         2,
         2,
@@ -882,9 +957,19 @@ fn a_reused_workspace_reproduces_a_fresh_run_exactly() {
     let options = LmOptions::default();
     let fresh = levenberg_marquardt(&mut rosenbrock(), &[-1.2, 1.0], &options);
     let mut workspace = LmWorkspace::new(7, 3); // wrong shape: must be resized
-    let first = levenberg_marquardt_with_workspace(&mut rosenbrock(), &[-1.2, 1.0], &options, &mut workspace);
+    let first = levenberg_marquardt_with_workspace(
+        &mut rosenbrock(),
+        &[-1.2, 1.0],
+        &options,
+        &mut workspace,
+    );
     assert_eq!(workspace.shape(), (2, 2));
-    let second = levenberg_marquardt_with_workspace(&mut rosenbrock(), &[-1.2, 1.0], &options, &mut workspace);
+    let second = levenberg_marquardt_with_workspace(
+        &mut rosenbrock(),
+        &[-1.2, 1.0],
+        &options,
+        &mut workspace,
+    );
     assert_eq!(fresh, first);
     assert_eq!(fresh, second);
 }

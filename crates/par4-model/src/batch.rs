@@ -180,6 +180,10 @@ pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
     }
 }
 
+#[allow(
+    clippy::excessive_precision,
+    reason = "the Cephes coefficients, as published"
+)]
 /// sin and cos for |x| <= pi/4 (Cephes sin.c / cos.c coefficients, no range reduction).
 #[inline(always)]
 fn sin_cos_small(x: f64) -> (f64, f64) {
@@ -205,6 +209,10 @@ fn sin_cos_small(x: f64) -> (f64, f64) {
     (x + x * zz * ps, 1.0 - 0.5 * zz + zz * zz * pc)
 }
 
+#[allow(
+    clippy::excessive_precision,
+    reason = "the Cephes coefficients, as published"
+)]
 /// atan on the whole real line (Cephes atan.c), branch-free so that it vectorises.
 #[inline(always)]
 pub(crate) fn atan(t: f64) -> f64 {

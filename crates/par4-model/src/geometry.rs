@@ -374,7 +374,7 @@ mod tests {
         let negative = text.replacen("arm = 350.0", "arm = -350.0", 3);
         let e = Geometry::from_toml_str(&negative).unwrap_err().to_string();
         assert!(e.contains("arm0"), "{e}");
-        let three = text.rsplitn(2, "[[chain]]").nth(1).unwrap().to_owned();
+        let three = text.rsplit_once("[[chain]]").unwrap().0.to_owned();
         assert_eq!(
             Geometry::from_toml_str(&three).unwrap_err(),
             ModelError::ChainCount { found: 3 }

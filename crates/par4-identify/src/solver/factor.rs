@@ -326,7 +326,10 @@ impl Compressor {
             let src = n - 1 - i;
             let si = self.eigenvalues[src].max(0.0).sqrt();
             out.s[i] = si;
-            let (vi, ei) = (out.v.col_as_slice_mut(i), self.eigenvectors.col_as_slice(src));
+            let (vi, ei) = (
+                out.v.col_as_slice_mut(i),
+                self.eigenvectors.col_as_slice(src),
+            );
             vi.copy_from_slice(ei);
             out.w[i] = if si > 0.0 {
                 vi.iter()
@@ -387,7 +390,14 @@ mod tests {
         let mut gradient = vec![0.0; n];
         let mut work = j.clone();
         let route = compressor
-            .compress(work.as_mut(), &r, &diag, 1e-10, &mut gradient, &mut spectrum)
+            .compress(
+                work.as_mut(),
+                &r,
+                &diag,
+                1e-10,
+                &mut gradient,
+                &mut spectrum,
+            )
             .unwrap();
         assert_eq!(route, expected);
         assert_eq!(spectrum.rank, n);
@@ -400,11 +410,20 @@ mod tests {
         // Spectral: sum_i s_i^2 (v_i . z)^2.
         let spectral: f64 = (0..n)
             .map(|i| {
-                let vz: f64 = spectrum.v.col_as_slice(i).iter().zip(&z).map(|(a, b)| a * b).sum();
+                let vz: f64 = spectrum
+                    .v
+                    .col_as_slice(i)
+                    .iter()
+                    .zip(&z)
+                    .map(|(a, b)| a * b)
+                    .sum();
                 (spectrum.s[i] * vz).powi(2)
             })
             .sum();
-        assert!((direct - spectral).abs() <= 1e-12 * direct, "{direct} vs {spectral}");
+        assert!(
+            (direct - spectral).abs() <= 1e-12 * direct,
+            "{direct} vs {spectral}"
+        );
 
         for c in 0..n {
             let direct_gradient: f64 = (0..m).map(|row| j[(row, c)] * r[row]).sum();
@@ -446,7 +465,14 @@ mod tests {
         let mut spectrum = Spectrum::new(n);
         let mut gradient = vec![0.0; n];
         let route = compressor
-            .compress(j.as_mut(), &[1.0, -2.0], &diag, 1e-10, &mut gradient, &mut spectrum)
+            .compress(
+                j.as_mut(),
+                &[1.0, -2.0],
+                &diag,
+                1e-10,
+                &mut gradient,
+                &mut spectrum,
+            )
             .unwrap();
         assert_eq!(route, Route::Qr);
         assert_eq!(spectrum.rank, 2);

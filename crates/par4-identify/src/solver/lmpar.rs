@@ -69,8 +69,8 @@ pub(super) fn lm_parameter(
         };
     }
 
-    // Newton step for phi at lambda = 0: a lower bound for the root because phi is convex in
-    // 1/||z|| form (Moré 1978, section 5).
+    // Newton step for phi from lambda = 0: phi is convex and decreasing, so it cannot overshoot
+    // the root and is a lower bound for it (Moré 1978).
     let inverse_curvature: f64 = zp
         .iter()
         .zip(s)
@@ -203,6 +203,12 @@ mod tests {
     #[test]
     fn no_kept_direction_gives_a_zero_step() {
         let step = lm_parameter(&[], &[], 1.0, 3.0, &mut []);
-        assert_eq!(step, DampedStep { par: 0.0, norm: 0.0 });
+        assert_eq!(
+            step,
+            DampedStep {
+                par: 0.0,
+                norm: 0.0
+            }
+        );
     }
 }

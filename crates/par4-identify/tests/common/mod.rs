@@ -4,7 +4,9 @@
 #![allow(dead_code)]
 
 use par4_identify::RigidTransform;
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose, WorkspaceLimits, parameter_kind};
+use par4_model::{
+    Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose, WorkspaceLimits, parameter_kind,
+};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -42,13 +44,16 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         joint_max: 40f64.to_radians(),
         max_parallel_condition: 30.0,
         min_serial_margin: 0.3,
-        ..WorkspaceLimits::default()
     };
     let frame = RigidTransform::from_euler_zyx(
         rng.random_range(-3.0..3.0),
         rng.random_range(-0.3..0.3),
         rng.random_range(-0.3..0.3),
-        [rng.random_range(-3000.0..3000.0), rng.random_range(-3000.0..3000.0), rng.random_range(-500.0..500.0)],
+        [
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-500.0..500.0),
+        ],
     );
     let noise = Normal::new(0.0, sigma.max(1e-300)).unwrap();
     let mut joints = Vec::with_capacity(count);
@@ -64,7 +69,9 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
             continue;
         }
         let q = nominal.ikm(&commanded).unwrap();
-        let Ok(pose) = real.fkm_cold(&q) else { continue };
+        let Ok(pose) = real.fkm_cold(&q) else {
+            continue;
+        };
         if !real.in_workspace(&pose, &limits) {
             continue;
         }
@@ -77,7 +84,11 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         joints.push(q);
         points.push(p);
     }
-    Campaign { truth, joints, points }
+    Campaign {
+        truth,
+        joints,
+        points,
+    }
 }
 
 pub fn rng(seed: u64) -> ChaCha8Rng {

@@ -1,0 +1,251 @@
+//! SVG figures of the reports, drawn with plotters into strings so that they can be written
+//! as files and inlined in HTML alike.
+
+use plotters::prelude::*;
+
+const SIZE: (u32, u32) = (760, 420);
+
+/// Errors of plotting are programming errors of the figure code, never of the data, but they
+/// must not abort a run that has already computed its results: a figure that cannot be drawn
+/// becomes an SVG that says so.
+fn or_message(result: Result<String, String>) -> String {
+    result.unwrap_or_else(|e| {
+        format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"60\"><text x=\"10\" y=\"30\">figure unavailable: {}</text></svg>",
+            SIZE.0,
+            html_escape(&e)
+        )
+    })
+}
+
+pub fn html_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+            (l.min(v), h.max(v))
+        });
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-9 * hi.abs().max(lo.abs()).max(1e-12));
+    (lo - pad, hi + pad)
+}
+
+/// The paper's Fig. 7/8: the error D^n - D^r of each pair, before (blue dots) and after (red
+/// crosses) calibration. With very different scales the "after" series is also drawn alone.
+pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
+    or_message((|| {
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (SIZE.0, SIZE.1 * 2)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let (top, bottom) = root.split_vertically(SIZE.1);
+            let n = before.len().max(after.len()).max(1) as f64;
+            let (lo, hi) = finite_range(before.iter().chain(after).copied());
+            let mut chart = ChartBuilder::on(&top)
+                .caption(title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(70)
+                .build_cartesian_2d(-0.5..n - 0.5, lo..hi)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("pair")
+                .y_desc("Dn - Dr (mm)")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series(
+                    before
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &v)| Circle::new((i as f64, v), 3, BLUE.filled())),
+                )
+                .map_err(|e| e.to_string())?
+                .label("before calibration")
+                .legend(|(x, y)| Circle::new((x, y), 3, BLUE.filled()));
+            chart
+                .draw_series(
+                    after
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &v)| Cross::new((i as f64, v), 4, RED.stroke_width(2))),
+                )
+                .map_err(|e| e.to_string())?
+                .label("after calibration")
+                .legend(|(x, y)| Cross::new((x, y), 4, RED.stroke_width(2)));
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())?;
+
+            let (lo, hi) = finite_range(after.iter().copied());
+            let mut zoom = ChartBuilder::on(&bottom)
+                .caption("after calibration (zoom)", ("sans-serif", 16))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(70)
+                .build_cartesian_2d(-0.5..n - 0.5, lo..hi)
+                .map_err(|e| e.to_string())?;
+            zoom.configure_mesh()
+                .x_desc("pair")
+                .y_desc("Dn - Dr (mm)")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            zoom.draw_series(
+                after
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| Cross::new((i as f64, v), 4, RED.stroke_width(2))),
+            )
+            .map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    })())
+}
+
+/// A histogram of `values` with `bins` bins.
+pub fn histogram(values: &[f64], bins: usize, title: &str, x_label: &str) -> String {
+    or_message((|| {
+        let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        let (lo, hi) = finite_range(finite.iter().copied());
+        let width = (hi - lo) / bins as f64;
+        let mut counts = vec![0u32; bins];
+        for v in &finite {
+            let b = (((v - lo) / width) as usize).min(bins - 1);
+            counts[b] += 1;
+        }
+        let top = counts.iter().copied().max().unwrap_or(1).max(1);
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(50)
+                .build_cartesian_2d(lo..hi, 0u32..top + top / 10 + 1)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .y_desc("count")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series(counts.iter().enumerate().map(|(b, &c)| {
+                    let x0 = lo + b as f64 * width;
+                    Rectangle::new([(x0, 0), (x0 + width, c)], BLUE.mix(0.6).filled())
+                }))
+                .map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    })())
+}
+
+/// The singular values of the scaled Jacobian on a log scale: the identifiability spectrum.
+pub fn spectrum(singular_values: &[f64], title: &str) -> String {
+    or_message((|| {
+        let logs: Vec<f64> = singular_values
+            .iter()
+            .map(|s| s.max(1e-300).log10())
+            .collect();
+        let (lo, hi) = finite_range(logs.iter().copied());
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let n = logs.len().max(1) as f64;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(60)
+                .build_cartesian_2d(-0.5..n - 0.5, lo.min(hi - 1.0)..hi)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("index")
+                .y_desc("log10 singular value")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series(
+                    logs.iter()
+                        .enumerate()
+                        .map(|(i, &v)| Circle::new((i as f64, v), 4, BLUE.filled())),
+                )
+                .map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    })())
+}
+
+/// The correlation matrix as a heat map (blue -1, white 0, red +1), labelled with the names.
+pub fn correlation_heatmap(names: &[String], correlation: &[Vec<f64>]) -> String {
+    let n = names.len();
+    let cell = 22usize;
+    let left = 90usize;
+    let top = 90usize;
+    let size = left + n * cell + 20;
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size}\" height=\"{}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
+        top + n * cell + 20
+    );
+    for (i, name) in names.iter().enumerate() {
+        let y = top + i * cell + cell / 2 + 4;
+        svg.push_str(&format!(
+            "<text x=\"{}\" y=\"{y}\" text-anchor=\"end\">{}</text>\n",
+            left - 4,
+            html_escape(name)
+        ));
+        let x = left + i * cell + cell / 2 + 4;
+        svg.push_str(&format!(
+            "<text x=\"{x}\" y=\"{}\" transform=\"rotate(-60 {x} {})\">{}</text>\n",
+            top - 4,
+            top - 4,
+            html_escape(name)
+        ));
+    }
+    for (i, row) in correlation.iter().enumerate() {
+        for (j, &rho) in row.iter().enumerate() {
+            let r = if rho.is_finite() {
+                rho.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            };
+            let (red, green, blue) = if r >= 0.0 {
+                (255.0, 255.0 * (1.0 - r), 255.0 * (1.0 - r))
+            } else {
+                (255.0 * (1.0 + r), 255.0 * (1.0 + r), 255.0)
+            };
+            svg.push_str(&format!(
+                "<rect x=\"{}\" y=\"{}\" width=\"{cell}\" height=\"{cell}\" fill=\"rgb({},{},{})\" stroke=\"#ddd\"><title>{} / {}: {:.3}</title></rect>\n",
+                left + j * cell,
+                top + i * cell,
+                red as u8,
+                green as u8,
+                blue as u8,
+                html_escape(&names[i]),
+                html_escape(&names[j]),
+                rho
+            ));
+        }
+    }
+    svg.push_str("</svg>\n");
+    svg
+}

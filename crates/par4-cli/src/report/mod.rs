@@ -1,0 +1,389 @@
+//! The human-readable reports of a run: `report.md` with SVG figures beside it, and a
+//! self-contained `report.html` with the same figures inline.
+
+mod figures;
+
+use std::fmt::Write as _;
+
+use par4_identify::{Identification, Measurements as Data, PositionIdentification};
+
+use crate::job::IdentifyJob;
+use crate::run::identify::estimates;
+
+pub use figures::{correlation_heatmap, distance_errors, histogram, html_escape, spectrum};
+
+/// File name and SVG text of each figure of an identification report.
+pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
+    let before: Vec<f64> = result
+        .model_distances_before
+        .iter()
+        .zip(&result.measured_distances)
+        .map(|(n, r)| n - r)
+        .collect();
+    let after: Vec<f64> = result
+        .model_distances_after
+        .iter()
+        .zip(&result.measured_distances)
+        .map(|(n, r)| n - r)
+        .collect();
+    let names: Vec<String> = result
+        .selection
+        .names()
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    let n = names.len();
+    let correlation: Vec<Vec<f64>> = result
+        .uncertainty
+        .correlation
+        .iter()
+        .take(n)
+        .map(|row| row.iter().take(n).copied().collect())
+        .collect();
+    vec![
+        (
+            "distance_errors.svg".to_owned(),
+            distance_errors(
+                &before,
+                &after,
+                "Error on the distance between two measured points",
+            ),
+        ),
+        (
+            "residual_histogram.svg".to_owned(),
+            histogram(
+                &after,
+                20,
+                "Distance residuals after calibration",
+                "Dn - Dr (mm)",
+            ),
+        ),
+        (
+            "identifiability_spectrum.svg".to_owned(),
+            spectrum(
+                &result.identifiability_after.singular_values,
+                "Singular values of the column-scaled Jacobian",
+            ),
+        ),
+        (
+            "correlation.svg".to_owned(),
+            correlation_heatmap(&names, &correlation),
+        ),
+    ]
+}
+
+/// Everything an identification report shows.
+pub struct IdentifyReport<'a> {
+    /// The identification.
+    pub result: &'a Identification,
+    /// The measurements it used.
+    pub data: &'a Data,
+    /// The frame, for position-based identification.
+    pub frame: Option<&'a PositionIdentification>,
+    /// The job.
+    pub job: &'a IdentifyJob,
+    /// The name of the parameter file written.
+    pub params_name: &'a str,
+    /// The figures, as from [`identify_figures`].
+    pub figures: &'a [(String, String)],
+}
+
+fn fmt_g(v: f64) -> String {
+    if !v.is_finite() {
+        "n/a".to_owned()
+    } else if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e6) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.6}")
+    }
+}
+
+impl IdentifyReport<'_> {
+    /// The sections of the report as (title, markdown body) pairs; figures are referenced by
+    /// file name as `![title](file)` lines.
+    fn sections(&self) -> Vec<(String, String)> {
+        let r = self.result;
+        let mut sections = Vec::new();
+        let mut s = String::new();
+        let _ = writeln!(s, "| | |\n| --- | --- |");
+        let _ = writeln!(
+            s,
+            "| measurements | {} ({} points) |",
+            self.job.measurements.file_label(),
+            self.data.len()
+        );
+        let _ = writeln!(
+            s,
+            "| nominal geometry | {} |",
+            self.job.nominal_path.display()
+        );
+        let _ = writeln!(s, "| mode | {:?} |", self.job.mode);
+        let _ = writeln!(s, "| distances (pairs) | {} |", r.pairs.len());
+        let _ = writeln!(s, "| identified parameters | {} |", r.selection.len());
+        let _ = writeln!(
+            s,
+            "| repeated targets averaged | {} (largest spread {:.4} mm) |",
+            self.data.repeated_targets(),
+            self.data.max_spread_mm()
+        );
+        let _ = writeln!(s, "| result | `{}` |", self.params_name);
+        sections.push(("Data".to_owned(), s));
+
+        let mut s = String::new();
+        let rep = &r.report;
+        let _ = writeln!(s, "| | |\n| --- | --- |");
+        let _ = writeln!(s, "| termination | {} |", rep.termination.describe());
+        let _ = writeln!(s, "| converged | {} |", rep.termination.converged());
+        let _ = writeln!(s, "| iterations | {} |", rep.iterations);
+        let _ = writeln!(
+            s,
+            "| residual evaluations | {} ({} rejected steps, {} failed evaluations) |",
+            rep.residual_evaluations, rep.rejected_steps, rep.failed_evaluations
+        );
+        let _ = writeln!(
+            s,
+            "| sum of squares | {:.6e} -> {:.10e} mm^2 |",
+            rep.initial_sum_of_squares, rep.final_sum_of_squares
+        );
+        let history: Vec<String> = rep
+            .cost_history
+            .iter()
+            .map(|c| format!("{c:.4e}"))
+            .collect();
+        let _ = writeln!(s, "\nCost history: {}", history.join(", "));
+        sections.push(("Solver".to_owned(), s));
+
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "| distance error D^n - D^r (mm) | rms | max |\n| --- | --- | --- |"
+        );
+        let _ = writeln!(
+            s,
+            "| before calibration | {:.4} | {:.4} |",
+            r.before.rms_mm, r.before.max_mm
+        );
+        let _ = writeln!(
+            s,
+            "| after calibration | {:.5} | {:.5} |",
+            r.after.rms_mm, r.after.max_mm
+        );
+        if let Some(f) = self.frame {
+            let (phi, gamma, psi) = f.frame.euler_zyx();
+            let t = f.frame.translation;
+            let _ = writeln!(
+                s,
+                "\nPosition errors after registering the tracker frame: mean {:.4} / max {:.4} mm before, mean {:.5} / max {:.5} mm after.",
+                f.positions_before.mean_mm,
+                f.positions_before.max_mm,
+                f.positions_after.mean_mm,
+                f.positions_after.max_mm
+            );
+            let _ = writeln!(
+                s,
+                "Tracker frame (eq. 23): phi {:.6} deg, gamma {:.6} deg, psi {:.6} deg, origin ({:.4}, {:.4}, {:.4}) mm.",
+                phi.to_degrees(),
+                gamma.to_degrees(),
+                psi.to_degrees(),
+                t.x,
+                t.y,
+                t.z
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\n![Distance errors before and after calibration](distance_errors.svg)\n"
+        );
+        let _ = writeln!(s, "![Residual histogram](residual_histogram.svg)");
+        sections.push(("Distance errors".to_owned(), s));
+
+        let mut s = String::new();
+        let u = &r.uncertainty;
+        let _ = writeln!(
+            s,
+            "Standard deviations from sigma^2 (J^T J)^-1 with sigma = sqrt(RSS / (m - n)) = {} mm ({} degrees of freedom).\n",
+            u.sigma.map_or("n/a".to_owned(), |v| format!("{v:.5}")),
+            u.degrees_of_freedom
+        );
+        let _ = writeln!(
+            s,
+            "| parameter | nominal | identified | delta | std | unit |\n| --- | ---: | ---: | ---: | ---: | --- |"
+        );
+        for (name, nominal, identified, delta, std, unit) in estimates(r) {
+            let _ = writeln!(
+                s,
+                "| {name} | {} | {} | {} | {} | {unit} |",
+                fmt_g(nominal),
+                fmt_g(identified),
+                fmt_g(delta),
+                fmt_g(std)
+            );
+        }
+        sections.push(("Estimates".to_owned(), s));
+
+        let mut s = String::new();
+        for (label, i) in [
+            ("at the nominal", &r.identifiability_before),
+            ("at the solution", &r.identifiability_after),
+        ] {
+            let _ = writeln!(
+                s,
+                "- {label}: rank {} of {}, condition number {}",
+                i.rank,
+                i.singular_values.len(),
+                fmt_g(i.condition_number)
+            );
+        }
+        let sv: Vec<String> = r
+            .identifiability_after
+            .singular_values
+            .iter()
+            .map(|v| format!("{v:.4e}"))
+            .collect();
+        let _ = writeln!(
+            s,
+            "\nSingular values of the column-scaled Jacobian at the solution: {}\n",
+            sv.join(", ")
+        );
+        if !r.identifiability_after.null_space.is_empty() {
+            let _ = writeln!(s, "Unidentifiable combinations:\n");
+            for c in &r.identifiability_after.null_space {
+                let _ = writeln!(s, "- `{}`: {}", c.expression, c.meaning);
+            }
+        }
+        let _ = writeln!(
+            s,
+            "\n![Identifiability spectrum](identifiability_spectrum.svg)\n"
+        );
+        if u.strong_correlations.is_empty() {
+            let _ = writeln!(
+                s,
+                "No pair of parameters is correlated beyond |rho| = 0.95.\n"
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "Pairs correlated beyond |rho| = 0.95:\n\n| a | b | rho |\n| --- | --- | ---: |"
+            );
+            let names = r.selection.names();
+            for &(a, b, rho) in &u.strong_correlations {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {rho:.4} |",
+                    names.get(a).copied().unwrap_or("frame"),
+                    names.get(b).copied().unwrap_or("frame")
+                );
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(s, "![Correlation matrix](correlation.svg)");
+        sections.push(("Identifiability and correlations".to_owned(), s));
+        sections
+    }
+
+    /// `report.md`.
+    pub fn markdown(&self) -> String {
+        let mut md = String::from("# par4 identification report\n\n");
+        for (title, body) in self.sections() {
+            let _ = writeln!(md, "## {title}\n\n{body}");
+        }
+        md
+    }
+
+    /// `report.html`: the same content, self-contained (figures inline, no external resource).
+    pub fn html(&self) -> String {
+        render_html("par4 identification report", &self.sections(), self.figures)
+    }
+}
+
+/// Renders report sections (markdown subset: tables, bullet lists, `![..](file.svg)` figure
+/// lines, paragraphs) as one self-contained HTML page with the figures inline.
+pub fn render_html(
+    title: &str,
+    sections: &[(String, String)],
+    figures: &[(String, String)],
+) -> String {
+    let mut html = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{t}</title>\n<style>\nbody {{ font-family: sans-serif; max-width: 1000px; margin: 2em auto; color: #222; }}\ntable {{ border-collapse: collapse; margin: 0.5em 0; }}\ntd, th {{ border: 1px solid #ccc; padding: 2px 8px; text-align: left; }}\ncode {{ background: #f4f4f4; }}\nfigure {{ margin: 1em 0; }}\n</style></head>\n<body>\n<h1>{t}</h1>\n",
+        t = html_escape(title)
+    );
+    for (title, body) in sections {
+        let _ = writeln!(html, "<h2>{}</h2>", html_escape(title));
+        let mut in_table = false;
+        let mut in_list = false;
+        for line in body.lines() {
+            let trimmed = line.trim();
+            if trimmed.starts_with('|') {
+                if trimmed.starts_with("| ---") || trimmed.starts_with("| :--") {
+                    continue;
+                }
+                if !in_table {
+                    html.push_str("<table>\n");
+                    in_table = true;
+                }
+                let cells: Vec<&str> = trimmed
+                    .trim_matches('|')
+                    .split('|')
+                    .map(str::trim)
+                    .collect();
+                html.push_str("<tr>");
+                for c in cells {
+                    let _ = write!(html, "<td>{}</td>", inline(c));
+                }
+                html.push_str("</tr>\n");
+                continue;
+            } else if in_table {
+                html.push_str("</table>\n");
+                in_table = false;
+            }
+            if let Some(item) = trimmed.strip_prefix("- ") {
+                if !in_list {
+                    html.push_str("<ul>\n");
+                    in_list = true;
+                }
+                let _ = writeln!(html, "<li>{}</li>", inline(item));
+                continue;
+            } else if in_list {
+                html.push_str("</ul>\n");
+                in_list = false;
+            }
+            if let Some(rest) = trimmed.strip_prefix("![") {
+                let (caption, file) = rest.split_once("](").unwrap_or((rest, ""));
+                let file = file.trim_end_matches(')');
+                if let Some((_, svg)) = figures.iter().find(|(name, _)| name == file) {
+                    let _ = writeln!(
+                        html,
+                        "<figure>{svg}<figcaption>{}</figcaption></figure>",
+                        html_escape(caption)
+                    );
+                }
+                continue;
+            }
+            if !trimmed.is_empty() {
+                let _ = writeln!(html, "<p>{}</p>", inline(trimmed));
+            }
+        }
+        if in_table {
+            html.push_str("</table>\n");
+        }
+        if in_list {
+            html.push_str("</ul>\n");
+        }
+    }
+    html.push_str("</body></html>\n");
+    html
+}
+
+/// Escapes a cell and turns `code` spans into <code>.
+fn inline(text: &str) -> String {
+    let escaped = html_escape(text);
+    let mut out = String::new();
+    for (k, part) in escaped.split('`').enumerate() {
+        if k % 2 == 1 {
+            let _ = write!(out, "<code>{part}</code>");
+        } else {
+            out.push_str(part);
+        }
+    }
+    out
+}

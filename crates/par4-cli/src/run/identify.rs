@@ -1,0 +1,270 @@
+//! `kind = "identify"`: read the measurements, identify, and write the result folder.
+
+use std::fmt::Write as _;
+
+use anyhow::Context as _;
+use par4_identify::{
+    self as identify, Identification, IdentifyOptions, LmOptions, Measurements as Data,
+    PairSelection, ParameterSelection,
+};
+use par4_model::PARAMETER_NAMES;
+use serde_json::json;
+
+use crate::exit::CliError;
+use crate::job::{IdentifyJob, Measurements, Pairs, ResidualMode};
+use crate::output::OutputDir;
+use crate::report::{self, IdentifyReport};
+use crate::run::RunOutcome;
+
+/// Reads the measurements of a job.
+pub fn read_measurements(spec: &Measurements) -> Result<(Data, Vec<String>), CliError> {
+    Ok(match spec {
+        Measurements::Csv { file, format } => {
+            (identify::read_measurements(file, format)?, Vec::new())
+        }
+        Measurements::TrackerExport {
+            tracker_export,
+            export,
+            joint_log,
+            log,
+            unmatched,
+        } => {
+            let points = identify::read_tracker_export(tracker_export, export)?;
+            let joints = identify::read_joint_log(joint_log, log)?;
+            let joined = identify::join_by_name_with(
+                &points,
+                &joints,
+                &tracker_export.display().to_string(),
+                *unmatched,
+            )?;
+            (joined.measurements, joined.skipped)
+        }
+    })
+}
+
+/// Runs an identification job into `out`.
+pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, CliError> {
+    let (data, skipped) = read_measurements(&job.measurements)?;
+    for name in &skipped {
+        tracing::warn!(
+            "target `{name}` is in only one of the tracker export and the joint log: skipped"
+        );
+    }
+    let pairs = match &job.pairs {
+        Pairs::Consecutive => PairSelection::Consecutive.pairs(data.len())?,
+        Pairs::All => PairSelection::All.pairs(data.len())?,
+        Pairs::File(path) => identify::read_pairs(path, &data)?,
+    };
+    let names = job.parameter_names();
+    let selection = ParameterSelection::from_names(&names)?;
+    let options = IdentifyOptions {
+        selection,
+        solver: LmOptions {
+            ftol: job.solver.ftol,
+            xtol: job.solver.xtol,
+            gtol: job.solver.gtol,
+            max_iterations: job.solver.max_iterations,
+            allow_rank_deficient: job.allow_rank_deficient,
+            ..IdentifyOptions::default().solver
+        },
+        ..IdentifyOptions::default()
+    };
+    let ids: Vec<Option<String>> = data.rows.iter().map(|r| r.id.clone()).collect();
+    let (joints, points) = (data.joints(), data.points());
+    tracing::info!(
+        "{} measurements, {} pairs, {} parameters",
+        data.len(),
+        pairs.len(),
+        options.selection.len()
+    );
+    let (result, frame) = match job.mode {
+        ResidualMode::Distances => (
+            identify::identify_distances(&job.nominal, &joints, &points, &ids, &pairs, &options)?,
+            None,
+        ),
+        ResidualMode::Positions => {
+            let r = identify::identify_positions(
+                &job.nominal,
+                &joints,
+                &points,
+                &ids,
+                &pairs,
+                &options,
+            )?;
+            (r.identification.clone(), Some(r))
+        }
+    };
+    let converged = result.report.termination.converged();
+    let header = format!(
+        "identified by par4 from {} ({} measurements, {} pairs, {} parameters, mode {:?})\ntermination: {}",
+        job.measurements.file_label(),
+        data.len(),
+        pairs.len(),
+        options.selection.len(),
+        job.mode,
+        result.report.termination.describe()
+    );
+    let params = result.geometry.to_toml_string(&header);
+    // A run that did not converge must not leave a params.toml that looks usable.
+    let params_name = if converged {
+        "params.toml"
+    } else {
+        "params.not-converged.toml"
+    };
+    out.write(params_name, params)?;
+    out.write("residuals.csv", residuals_csv(&result))?;
+    let summary = summary_json(&result, &data, frame.as_ref(), job);
+    out.write(
+        "summary.json",
+        serde_json::to_string_pretty(&summary).context("summary.json")? + "\n",
+    )?;
+    let figures = report::identify_figures(&result);
+    for (name, svg) in &figures {
+        out.write(name, svg)?;
+    }
+    let report = IdentifyReport {
+        result: &result,
+        data: &data,
+        frame: frame.as_ref(),
+        job,
+        params_name,
+        figures: &figures,
+    };
+    out.write("report.md", report.markdown())?;
+    out.write("report.html", report.html())?;
+    eprintln!(
+        "{}: {} after {} iterations; distance errors rms {:.4} -> {:.4} mm, max {:.4} -> {:.4} mm",
+        job.output.display(),
+        result.report.termination.describe(),
+        result.report.iterations,
+        result.before.rms_mm,
+        result.after.rms_mm,
+        result.before.max_mm,
+        result.after.max_mm
+    );
+    Ok(if converged {
+        RunOutcome::Success
+    } else {
+        RunOutcome::NumericalFailure(format!(
+            "the solver did not converge ({}); results written with {params_name}",
+            result.report.termination.describe()
+        ))
+    })
+}
+
+fn residuals_csv(result: &Identification) -> String {
+    let mut csv = String::from(
+        "pair,a,b,measured_mm,model_before_mm,model_after_mm,error_before_mm,error_after_mm\n",
+    );
+    for (k, &(a, b)) in result.pairs.iter().enumerate() {
+        let (dr, before, after) = (
+            result.measured_distances[k],
+            result.model_distances_before[k],
+            result.model_distances_after[k],
+        );
+        let _ = writeln!(
+            csv,
+            "{k},{a},{b},{dr:?},{before:?},{after:?},{:?},{:?}",
+            before - dr,
+            after - dr
+        );
+    }
+    csv
+}
+
+/// One row of the estimates table: (name, nominal, identified, delta, std, unit), in file units.
+pub fn estimates(result: &Identification) -> Vec<(&'static str, f64, f64, f64, f64, &'static str)> {
+    let (nominal, identified) = (result.nominal.to_vector(), result.geometry.to_vector());
+    result
+        .selection
+        .indices()
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            let kind = par4_model::parameter_kind(i);
+            let f = |v: f64| kind.to_file_units(v);
+            (
+                PARAMETER_NAMES[i],
+                f(nominal[i]),
+                f(identified[i]),
+                f(identified[i] - nominal[i]),
+                f(result.uncertainty.std.get(k).copied().unwrap_or(f64::NAN)),
+                kind.file_unit(),
+            )
+        })
+        .collect()
+}
+
+fn finite_or_null(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+fn summary_json(
+    result: &Identification,
+    data: &Data,
+    frame: Option<&identify::PositionIdentification>,
+    job: &IdentifyJob,
+) -> serde_json::Value {
+    let names: Vec<String> = result
+        .selection
+        .names()
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    let spectrum = |i: &identify::Identifiability| {
+        json!({
+            "rank": i.rank,
+            "condition_number": finite_or_null(i.condition_number),
+            "singular_values": i.singular_values.iter().map(|&v| finite_or_null(v)).collect::<Vec<_>>(),
+            "null_space": i.null_space.iter().map(|c| json!({"combination": c.expression, "meaning": c.meaning})).collect::<Vec<_>>(),
+        })
+    };
+    let mut summary = json!({
+        "kind": "identify",
+        "mode": format!("{:?}", job.mode).to_lowercase(),
+        "points": data.len(),
+        "distances": result.pairs.len(),
+        "parameters": result.selection.len(),
+        "parameter_names": names,
+        "termination": result.report.termination.describe(),
+        "converged": result.report.termination.converged(),
+        "iterations": result.report.iterations,
+        "residual_evaluations": result.report.residual_evaluations,
+        "rejected_steps": result.report.rejected_steps,
+        "failed_evaluations": result.report.failed_evaluations,
+        "cost_history": result.report.cost_history,
+        "sum_of_squares_mm2": result.sum_of_squares(),
+        "before": {"rms_mm": result.before.rms_mm, "max_mm": result.before.max_mm},
+        "after": {"rms_mm": result.after.rms_mm, "max_mm": result.after.max_mm},
+        "identifiability": spectrum(&result.identifiability_after),
+        "identifiability_at_nominal": spectrum(&result.identifiability_before),
+        "sigma_mm": result.uncertainty.sigma,
+        "degrees_of_freedom": result.uncertainty.degrees_of_freedom,
+        "estimates": estimates(result).iter().map(|(name, nominal, identified, delta, std, unit)| json!({
+            "name": name, "nominal": nominal, "identified": identified, "delta": delta,
+            "std": finite_or_null(*std), "unit": unit,
+        })).collect::<Vec<_>>(),
+        "strong_correlations": result.uncertainty.strong_correlations.iter().map(|&(i, j, rho)| json!({
+            "a": result.selection.names().get(i).copied().unwrap_or("frame"),
+            "b": result.selection.names().get(j).copied().unwrap_or("frame"),
+            "rho": rho,
+        })).collect::<Vec<_>>(),
+        "repeated_targets": data.repeated_targets(),
+        "max_shot_spread_mm": data.max_spread_mm(),
+    });
+    if let Some(f) = frame {
+        let (phi, gamma, psi) = f.frame.euler_zyx();
+        let t = f.frame.translation;
+        summary["frame"] = json!({
+            "phi_deg": phi.to_degrees(), "gamma_deg": gamma.to_degrees(), "psi_deg": psi.to_degrees(),
+            "origin_mm": [t.x, t.y, t.z],
+        });
+        summary["positions_before"] = json!({"rms_mm": f.positions_before.rms_mm, "max_mm": f.positions_before.max_mm, "mean_mm": f.positions_before.mean_mm});
+        summary["positions_after"] = json!({"rms_mm": f.positions_after.rms_mm, "max_mm": f.positions_after.max_mm, "mean_mm": f.positions_after.mean_mm});
+    }
+    summary
+}

@@ -1,0 +1,74 @@
+//! Convergence rate of the distance identification from the nominal, over seeded random
+//! campaigns (seeds in sequence): `cargo run --release -p par4-identify --example convergence -- 8 1 50`
+//! for true geometries within +-8 mm / +-1 deg, 50 campaigns.
+//!
+//! A run counts as converged when the solver reports convergence and the distance residuals
+//! are at the noise level (rms below 2 sigma sqrt(2), the rms of the difference of two noisy
+//! points being sigma sqrt(2)): a local minimum leaves residuals of a tenth of a millimetre or
+//! more. The largest parameter errors of the converged runs are printed too: they measure the
+//! conditioning of the random poses, not convergence.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use par4_identify::{IdentifyOptions, PairSelection, identify_distances};
+use par4_model::{Geometry, ParameterKind, parameter_kind};
+
+fn main() {
+    let args: Vec<f64> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    let (mm, deg, runs) = (
+        args.first().copied().unwrap_or(8.0),
+        args.get(1).copied().unwrap_or(1.0),
+        args.get(2).copied().unwrap_or(50.0) as u64,
+    );
+    let sigma = 0.015 / 3f64.sqrt();
+    let options = IdentifyOptions::default();
+    let pairs = PairSelection::Consecutive.pairs(120).expect("pairs");
+    let (mut converged, mut wrong_minimum, mut failed) = (0, 0, 0);
+    let (mut worst_mm, mut worst_deg) = (0.0_f64, 0.0_f64);
+    let start = std::time::Instant::now();
+    for seed in 0..runs {
+        let mut rng = common::rng(50_000 + seed);
+        let truth = common::random_truth(&mut rng, mm, deg);
+        let c = common::campaign(&mut rng, truth, 120, sigma);
+        match identify_distances(
+            &Geometry::par4_nominal(),
+            &c.joints,
+            &c.points,
+            &[],
+            &pairs,
+            &options,
+        ) {
+            Ok(r) => {
+                let (a, b) = (r.geometry.to_vector(), truth.to_vector());
+                for &i in options.selection.indices() {
+                    let e = (a[i] - b[i]).abs();
+                    match parameter_kind(i) {
+                        ParameterKind::Length => worst_mm = worst_mm.max(e),
+                        ParameterKind::Angle => worst_deg = worst_deg.max(e.to_degrees()),
+                    }
+                }
+                if r.report.termination.converged() && r.after.rms_mm < 2.0 * sigma * 2f64.sqrt() {
+                    converged += 1;
+                } else {
+                    wrong_minimum += 1;
+                    println!(
+                        "seed {seed}: {:?}, {} iterations, after rms {:.4} mm",
+                        r.report.termination, r.report.iterations, r.after.rms_mm
+                    );
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                println!("seed {seed}: error {e}");
+            }
+        }
+    }
+    println!(
+        "+-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
+        start.elapsed().as_secs_f64()
+    );
+}
