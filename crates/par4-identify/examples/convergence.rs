@@ -1,6 +1,7 @@
 //! Convergence rate of the distance identification from the nominal, over seeded random
 //! campaigns (seeds in sequence): `cargo run --release -p par4-identify --example convergence -- 8 1 50`
-//! for true geometries within +-8 mm / +-1 deg, 50 campaigns.
+//! for true geometries within +-8 mm / +-1 deg, 50 campaigns; an optional fourth argument
+//! sets the tracker noise sigma per coordinate (mm, default 0.015 / sqrt(3)).
 //!
 //! A run counts as converged when the solver reports convergence and the distance residuals
 //! are at the noise level (rms below 2 sigma sqrt(2), the rms of the difference of two noisy
@@ -24,7 +25,7 @@ fn main() {
         args.get(1).copied().unwrap_or(1.0),
         args.get(2).copied().unwrap_or(50.0) as u64,
     );
-    let sigma = 0.015 / 3f64.sqrt();
+    let sigma = args.get(3).copied().unwrap_or(0.015 / 3f64.sqrt());
     let options = IdentifyOptions::default();
     let pairs = PairSelection::Consecutive.pairs(120).expect("pairs");
     let (mut converged, mut wrong_minimum, mut failed) = (0, 0, 0);
@@ -51,7 +52,9 @@ fn main() {
                         ParameterKind::Angle => worst_deg = worst_deg.max(e.to_degrees()),
                     }
                 }
-                if r.report.termination.converged() && r.after.rms_mm < 2.0 * sigma * 2f64.sqrt() {
+                if r.report.termination.converged()
+                    && r.after.rms_mm < 2.0 * sigma * 2f64.sqrt() + 1e-9
+                {
                     converged += 1;
                 } else {
                     wrong_minimum += 1;

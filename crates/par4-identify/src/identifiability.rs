@@ -99,19 +99,23 @@ struct ScaledSvd {
 }
 
 fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
-    let n = jacobian.ncols();
+    let (m, n) = (jacobian.nrows(), jacobian.ncols());
     let scales: Vec<f64> = (0..n)
         .map(|c| {
             let norm = jacobian.col(c).norm_l2();
             if norm > 0.0 { norm } else { 1.0 }
         })
         .collect();
-    let scaled = Mat::from_fn(jacobian.nrows(), n, |r, c| jacobian[(r, c)] / scales[c]);
-    // For a tall Jacobian (all pairs: 7140 x 22) the SVD of its R factor is the same and costs
-    // a Householder QR plus an n x n SVD, about half of a direct bidiagonalisation.
-    let svd = if scaled.nrows() > 2 * n {
-        let r = scaled.qr().thin_R().to_owned();
-        r.thin_svd().ok()?
+    if m > n {
+        if let Some(svd) = gram_svd(jacobian, &scales) {
+            return Some(svd);
+        }
+    }
+    let scaled = Mat::from_fn(m, n, |r, c| jacobian[(r, c)] / scales[c]);
+    // For a tall Jacobian the SVD of its R factor is the same and much cheaper than a direct
+    // bidiagonalisation.
+    let svd = if m > 2 * n {
+        scaled.qr().thin_R().to_owned().thin_svd().ok()?
     } else {
         scaled.thin_svd().ok()?
     };
@@ -123,6 +127,45 @@ fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
         scales,
         singular_values,
         v: svd.V().to_owned(),
+    })
+}
+
+/// The SVD of the scaled Jacobian from the eigendecomposition of its Gram matrix, which for all
+/// pairs (7140 x 22) costs one n x n product instead of a 7140-row QR. Squaring the matrix
+/// squares its condition number, so the result is used only when the smallest eigenvalue is
+/// well above the rounding level of the product (the test the solver uses too); otherwise,
+/// in particular for rank-deficient selections, the caller falls back to the QR route.
+fn gram_svd(jacobian: MatRef<'_, f64>, scales: &[f64]) -> Option<ScaledSvd> {
+    let (m, n) = (jacobian.nrows(), jacobian.ncols());
+    let mut gram = Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        gram.as_mut(),
+        faer::Accum::Replace,
+        jacobian.transpose(),
+        jacobian,
+        1.0,
+        faer::Par::Seq,
+    );
+    for j in 0..n {
+        for i in 0..n {
+            gram[(i, j)] /= scales[i] * scales[j];
+        }
+    }
+    let evd = gram.self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let lambda: Vec<f64> = (0..n).map(|i| evd.S()[i]).collect();
+    let (lambda_min, lambda_max) = (lambda[0], lambda[n - 1]);
+    let rounding = ((m as f64).sqrt() + n as f64) * f64::EPSILON * lambda_max;
+    if !(lambda_min > 1e4 * rounding) {
+        return None;
+    }
+    // Eigenvalues come non-decreasing; singular values go decreasing.
+    let singular_values: Vec<f64> = lambda.iter().rev().map(|l| l.sqrt()).collect();
+    let u = evd.U();
+    let v = Mat::from_fn(n, n, |r, c| u[(r, n - 1 - c)]);
+    Some(ScaledSvd {
+        scales: scales.to_vec(),
+        singular_values,
+        v,
     })
 }
 

@@ -28,6 +28,7 @@ mod identifiability;
 mod identify;
 mod positions;
 mod selection;
+mod tracking;
 
 pub use distances::{DistanceProblem, cold_poses, measured_distances};
 pub use identifiability::{

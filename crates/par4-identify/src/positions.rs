@@ -3,12 +3,13 @@
 
 use faer::{Mat, MatMut};
 use nalgebra::{Matrix3, Vector3};
-use par4_model::{Geometry, Joints, Kinematics, PARAMETER_COUNT, ParameterKind, Pose};
+use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind};
 
 use crate::distances::{cold_poses, distance, measured_distances};
 use crate::identifiability::{ColumnInfo, analyse_identifiability, analyse_solution};
 use crate::identify::{Identification, IdentifyOptions, ResidualStats, validate_inputs};
 use crate::solver::{EvaluationFailed, LeastSquaresProblem, LmOptions, levenberg_marquardt};
+use crate::tracking::ModeTracker;
 use crate::{IdentifyError, ParameterSelection, RigidTransform, register_points};
 
 /// Names of the six frame unknowns, after the selected geometric parameters.
@@ -53,10 +54,7 @@ struct PositionProblem<'a> {
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
     points: &'a [[f64; 3]],
-    accepted_poses: Vec<Pose>,
-    trial_poses: Vec<Pose>,
-    assembly_signs: Vec<f64>,
-    trial_kinematics: Option<Kinematics>,
+    tracker: ModeTracker,
 }
 
 impl PositionProblem<'_> {
@@ -81,23 +79,16 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         let (k, frame) = self.split(x);
         let geometry = Geometry::from_vector(&self.selection.insert(&self.base, k))
             .map_err(|_| EvaluationFailed)?;
-        let model = geometry.kinematics();
+        self.tracker
+            .evaluate(geometry.kinematics(), k, self.joints)?;
         let [r, ..] = frame_rotation(frame[0], frame[1], frame[2]);
         let origin = Vector3::new(frame[3], frame[4], frame[5]);
-        for (i, q) in self.joints.iter().enumerate() {
-            let (pose, sign) = model
-                .fkm_with_mode(q, &self.accepted_poses[i])
-                .map_err(|_| EvaluationFailed)?;
-            if sign != self.assembly_signs[i] {
-                return Err(EvaluationFailed);
-            }
-            self.trial_poses[i] = pose;
+        for (i, pose) in self.tracker.trial_poses.iter().enumerate() {
             let seen = r * Vector3::from(pose.position()) + origin;
             for c in 0..3 {
                 residuals[3 * i + c] = seen[c] - self.points[i][c];
             }
         }
-        self.trial_kinematics = Some(model);
         Ok(())
     }
 
@@ -106,22 +97,15 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         x: &[f64],
         mut jacobian: MatMut<'_, f64>,
     ) -> Result<(), EvaluationFailed> {
-        std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
-        self.trial_poses.copy_from_slice(&self.accepted_poses);
-        let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
-        let (_, frame) = self.split(x);
+        let (k, frame) = self.split(x);
+        self.tracker.accept(k, self.joints, self.selection)?;
         let [r, d_phi, d_gamma, d_psi] = frame_rotation(frame[0], frame[1], frame[2]);
-        let columns = self.selection.indices();
-        let n = columns.len();
-        let mut full = [[0.0; PARAMETER_COUNT]; 4];
-        for (i, q) in self.joints.iter().enumerate() {
-            let pose = &self.accepted_poses[i];
-            model
-                .pose_sensitivity_into(pose, q, &mut full)
-                .map_err(|_| EvaluationFailed)?;
+        let n = self.selection.len();
+        for (i, pose) in self.tracker.accepted_poses.iter().enumerate() {
+            let s = self.tracker.sensitivity(i);
             let p = Vector3::from(pose.position());
-            for (c, &col) in columns.iter().enumerate() {
-                let dp = r * Vector3::new(full[0][col], full[1][col], full[2][col]);
+            for c in 0..n {
+                let dp = r * Vector3::new(s[c], s[n + c], s[2 * n + c]);
                 for row in 0..3 {
                     jacobian[(3 * i + row, c)] = dp[row];
                 }
@@ -193,21 +177,12 @@ pub fn identify_positions(
     let mut x0 = selection.extract(nominal);
     x0.extend_from_slice(&[phi, gamma, psi, t.x, t.y, t.z]);
 
-    let nominal_model = nominal.kinematics();
-    let assembly_signs = joints
-        .iter()
-        .zip(&start)
-        .map(|(q, p)| nominal_model.assembly_sign(p, q))
-        .collect();
     let mut problem = PositionProblem {
         base: nominal.to_vector(),
         selection,
         joints,
         points,
-        trial_poses: start.clone(),
-        accepted_poses: start,
-        assembly_signs,
-        trial_kinematics: None,
+        tracker: ModeTracker::new(nominal, joints, start, selection.len()),
     };
     let m = problem.residual_count();
     let mut columns = selection.columns();
@@ -234,8 +209,8 @@ pub fn identify_positions(
         .iter()
         .map(|&(a, b)| {
             distance(
-                problem.trial_poses[a].position(),
-                problem.trial_poses[b].position(),
+                problem.tracker.trial_poses[a].position(),
+                problem.tracker.trial_poses[b].position(),
             )
         })
         .collect();
@@ -275,7 +250,7 @@ pub fn identify_positions(
         options.rank_rcond,
     );
     let measured = measured_distances(points, pairs);
-    let poses = problem.accepted_poses.clone();
+    let poses = problem.tracker.accepted_poses.clone();
     let distances_after: Vec<f64> = pairs
         .iter()
         .map(|&(a, b)| distance(poses[a].position(), poses[b].position()))

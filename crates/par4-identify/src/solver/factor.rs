@@ -248,6 +248,13 @@ impl Compressor {
             *c = if i < size { self.qtr[(i, 0)] } else { 0.0 };
         }
 
+        // The n x n spectrum: the eigendecomposition of Rhat^T Rhat costs about a third of
+        // faer's SVD for n = 22, which makes it the largest saving per iteration on the paper's
+        // problem; like the Gram route it is used only when the eigenvalues are resolved, and
+        // the SVD remains the fallback for ill-conditioned and rank-deficient Jacobians.
+        if small_gram_spectrum(self.rhat.as_ref(), &self.c, out) {
+            return Ok(());
+        }
         svd::svd(
             self.rhat.as_ref(),
             DiagMut::from_slice_mut(&mut out.s),
@@ -343,6 +350,39 @@ impl Compressor {
         }
         true
     }
+}
+
+/// The spectrum of an n x n `rhat` from the symmetric eigendecomposition of `rhat^T rhat`,
+/// with `w = U^T c` computed as `V^T (rhat^T c) / s`. Returns false, leaving `out` to the SVD,
+/// when the smallest eigenvalue is not clearly above the rounding level of the product.
+fn small_gram_spectrum(rhat: MatRef<'_, f64>, c: &[f64], out: &mut Spectrum) -> bool {
+    let n = rhat.ncols();
+    let r = nalgebra::DMatrix::<f64>::from_fn(n, n, |i, j| rhat[(i, j)]);
+    let gram = r.transpose() * &r;
+    let eigen = gram.symmetric_eigen();
+    let lambda_max = eigen.eigenvalues.max();
+    let lambda_min = eigen.eigenvalues.min();
+    let rounding = (2.0 * n as f64) * f64::EPSILON * lambda_max;
+    if !(lambda_min > GRAM_TRUST * rounding) || !lambda_max.is_finite() {
+        return false;
+    }
+    let g = r.transpose() * nalgebra::DVector::<f64>::from_column_slice(c);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
+    for (i, &k) in order.iter().enumerate() {
+        let si = eigen.eigenvalues[k].max(0.0).sqrt();
+        out.s[i] = si;
+        let vi = out.v.col_as_slice_mut(i);
+        for (row, v) in vi.iter_mut().enumerate() {
+            *v = eigen.eigenvectors[(row, k)];
+        }
+        out.w[i] = if si > 0.0 {
+            vi.iter().zip(g.iter()).map(|(a, b)| a * b).sum::<f64>() / si
+        } else {
+            0.0
+        };
+    }
+    true
 }
 
 /// Leading singular values that are positive and not below `rank_rcond * s_max`.

@@ -1,0 +1,139 @@
+//! Following each measured point's assembly mode while the geometry changes.
+
+use par4_model::{Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
+
+use crate::ParameterSelection;
+use crate::solver::EvaluationFailed;
+
+/// The poses of every measurement under the accepted and the trial geometry, and their
+/// sensitivities, kept so that each point stays on the branch of solutions it started on.
+///
+/// A trial geometry K + dK is evaluated by predicting each pose to first order,
+/// x + (dx/dK) dK, starting Newton there, and refusing the trial (an evaluation failure, which
+/// shrinks the trust region) when the FKM fails, when det(df/dx) changes sign, or when Newton
+/// lands far from the prediction. The last check matters: a solution of another assembly mode
+/// with the same determinant sign is typically tens of millimetres away, and without it a
+/// distance-only fit can settle with a point on the wrong branch (seen on simulated campaigns
+/// with 60 consecutive pairs: a point 149 mm off while its pair's distance still fitted).
+pub(crate) struct ModeTracker {
+    pub(crate) accepted_poses: Vec<Pose>,
+    pub(crate) trial_poses: Vec<Pose>,
+    assembly_signs: Vec<f64>,
+    /// Per point, dx/dK (4 rows: X, Y, Z, theta) over the selected parameters, row-major.
+    sensitivities: Vec<[f64; 4 * PARAMETER_COUNT]>,
+    accepted_x: Vec<f64>,
+    has_sensitivities: bool,
+    trial_kinematics: Option<Kinematics>,
+    h: f64,
+}
+
+/// Allowed distance between the Newton solution and the first-order prediction: the predicted
+/// motion itself plus 2 mm. Honest second-order drift stays well inside it (the first LM steps
+/// of a Table I campaign move points by a few millimetres), while a jump to another branch is
+/// tens to hundreds of millimetres.
+const PREDICTION_SLACK_RATIO: f64 = 1.0;
+const PREDICTION_SLACK_MM: f64 = 2.0;
+
+impl ModeTracker {
+    pub(crate) fn new(
+        nominal: &Geometry,
+        joints: &[Joints],
+        start_poses: Vec<Pose>,
+        parameters: usize,
+    ) -> Self {
+        let model = nominal.kinematics();
+        let assembly_signs = joints
+            .iter()
+            .zip(&start_poses)
+            .map(|(q, p)| model.assembly_sign(p, q))
+            .collect();
+        Self {
+            trial_poses: start_poses.clone(),
+            accepted_poses: start_poses,
+            assembly_signs,
+            sensitivities: vec![[0.0; 4 * PARAMETER_COUNT]; joints.len()],
+            accepted_x: vec![0.0; parameters],
+            has_sensitivities: false,
+            trial_kinematics: None,
+            h: nominal.h,
+        }
+    }
+
+    /// The FKM of every point under `model` (the geometry of the unknowns `x`) into
+    /// `trial_poses`, or a failure if some point cannot be followed.
+    pub(crate) fn evaluate(
+        &mut self,
+        model: Kinematics,
+        x: &[f64],
+        joints: &[Joints],
+    ) -> Result<(), EvaluationFailed> {
+        let n = self.accepted_x.len();
+        let h = self.h;
+        let norm =
+            |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
+        for (i, q) in joints.iter().enumerate() {
+            let accepted = self.accepted_poses[i].to_array();
+            let mut motion = [0.0; 4];
+            if self.has_sensitivities {
+                let s = &self.sensitivities[i];
+                for (c, (&xc, &ac)) in x.iter().zip(&self.accepted_x).enumerate() {
+                    let d = xc - ac;
+                    for r in 0..4 {
+                        motion[r] += s[r * n + c] * d;
+                    }
+                }
+            }
+            let predicted = Pose::from_array(std::array::from_fn(|r| accepted[r] + motion[r]));
+            let (pose, sign) = model
+                .fkm_with_mode(q, &predicted)
+                .map_err(|_| EvaluationFailed)?;
+            if sign != self.assembly_signs[i] {
+                return Err(EvaluationFailed);
+            }
+            let found = pose.to_array();
+            let correction = norm(std::array::from_fn(|r| found[r] - predicted.to_array()[r]));
+            if correction > PREDICTION_SLACK_RATIO * norm(motion) + PREDICTION_SLACK_MM {
+                return Err(EvaluationFailed);
+            }
+            self.trial_poses[i] = pose;
+        }
+        self.trial_kinematics = Some(model);
+        Ok(())
+    }
+
+    /// Makes the last successful trial the accepted iterate and computes the sensitivities
+    /// there; calls `per_point(i, pose, dx/dK rows)` for each point.
+    pub(crate) fn accept(
+        &mut self,
+        x: &[f64],
+        joints: &[Joints],
+        selection: &ParameterSelection,
+    ) -> Result<(), EvaluationFailed> {
+        std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
+        self.trial_poses.copy_from_slice(&self.accepted_poses);
+        let n = self.accepted_x.len();
+        self.accepted_x.copy_from_slice(&x[..n]);
+        let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
+        let columns = selection.indices();
+        let n = columns.len();
+        let mut full = [[0.0; PARAMETER_COUNT]; 4];
+        for (i, q) in joints.iter().enumerate() {
+            model
+                .pose_sensitivity_into(&self.accepted_poses[i], q, &mut full)
+                .map_err(|_| EvaluationFailed)?;
+            let s = &mut self.sensitivities[i];
+            for r in 0..4 {
+                for (c, &col) in columns.iter().enumerate() {
+                    s[r * n + c] = full[r][col];
+                }
+            }
+        }
+        self.has_sensitivities = true;
+        Ok(())
+    }
+
+    /// dx/dK of point i at the accepted iterate: rows X, Y, Z, theta of `n` entries each.
+    pub(crate) fn sensitivity(&self, i: usize) -> &[f64; 4 * PARAMETER_COUNT] {
+        &self.sensitivities[i]
+    }
+}
