@@ -228,3 +228,40 @@ fn a_successful_forced_run_replaces_the_old_output() {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     }
 }
+
+#[test]
+fn a_tracker_export_joined_to_a_joint_log_identifies_like_the_plain_csv() {
+    let scratch = tempfile::tempdir().unwrap();
+    let jobs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/jobs");
+    let mut geometries = Vec::new();
+    for job in ["identify_campaign_a.toml", "identify_sa_export.toml"] {
+        let out = scratch.path().join(job);
+        let run = par4_in(
+            scratch.path(),
+            &[
+                "run",
+                jobs.join(job).to_str().unwrap(),
+                "--output",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(run.code, Some(0), "{job}: {}", run.stderr);
+        geometries.push(
+            par4_model::Geometry::load(out.join("params.toml"))
+                .unwrap()
+                .to_vector(),
+        );
+    }
+    let summary: serde_json::Value = serde_json::from_str(
+        &fs::read_to_string(scratch.path().join("identify_sa_export.toml/summary.json")).unwrap(),
+    )
+    .unwrap();
+    // The export shoots some targets more than once; they are averaged.
+    assert!(
+        summary["repeated_targets"].as_u64().unwrap() > 0,
+        "{summary}"
+    );
+    for (a, b) in geometries[0].iter().zip(&geometries[1]) {
+        assert!((a - b).abs() < 1e-7, "{a} vs {b}");
+    }
+}
