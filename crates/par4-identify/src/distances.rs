@@ -79,6 +79,11 @@ impl<'a> DistanceProblem<'a> {
         }
     }
 
+    /// The pairs of measurement rows.
+    pub fn pairs(&self) -> &[(usize, usize)] {
+        self.pairs
+    }
+
     /// The measured distances D^r.
     pub fn measured(&self) -> &[f64] {
         &self.measured

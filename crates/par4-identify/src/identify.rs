@@ -8,6 +8,7 @@ use crate::distances::{DistanceProblem, cold_poses};
 use crate::identifiability::{
     DEFAULT_RANK_RCOND, Identifiability, Uncertainty, analyse_identifiability, analyse_solution,
 };
+use crate::positions::identify_positions;
 use crate::solver::{LeastSquaresProblem, LmOptions, LmReport, levenberg_marquardt};
 use crate::{IdentifyError, ParameterSelection};
 
@@ -98,6 +99,9 @@ pub struct Identification {
     pub report: LmReport,
     /// Poses of every measurement under the identified geometry.
     pub poses: Vec<Pose>,
+    /// Set when the solve from the nominal looked wrong and a restart from the position-based
+    /// solution was tried.
+    pub restart: Option<Restart>,
 }
 
 impl Identification {
@@ -171,7 +175,6 @@ pub fn identify_distances(
             "the nominal geometry cannot be evaluated at the measured joints".into(),
         )
     })?;
-    let model_distances_before = problem_distances(&residuals_before, problem.measured());
     let mut jacobian = Mat::<f64>::zeros(m, n);
     problem
         .jacobian(&x0, jacobian.as_mut())
@@ -189,14 +192,126 @@ pub fn identify_distances(
             combinations: identifiability_before.describe_null_space(),
         });
     }
+    let before = Before {
+        nominal: *nominal,
+        model_distances: problem_distances(&residuals_before, problem.measured()),
+        stats: ResidualStats::of(&residuals_before),
+        identifiability: identifiability_before,
+    };
 
+    let first = solve_and_finish(problem, &x0, &before, options, &mut jacobian);
+    // The distances of a few pairs can be fitted by a geometry that puts the points in the
+    // wrong places. The measured points themselves tell: registered onto the model's points
+    // they must fit about as well as the distances do. When they do not (or the first solve
+    // failed), restart from the position-based identification, which uses every coordinate,
+    // and keep the better of the two optima.
+    let suspicion = match &first {
+        Ok(result) => suspicious_fit(result, points),
+        Err(e) => Some(format!("the solve from the nominal failed ({e})")),
+    };
+    let Some(reason) = suspicion else {
+        return first;
+    };
+    let Ok(positions) = identify_positions(nominal, joints, points, ids, pairs, options) else {
+        return first;
+    };
+    let start_geometry = positions.identification.geometry;
+    let problem = DistanceProblem::new(
+        &start_geometry,
+        selection,
+        joints,
+        positions.identification.poses.clone(),
+        pairs,
+        points,
+    );
+    let restarted = solve_and_finish(
+        problem,
+        &selection.extract(&start_geometry),
+        &before,
+        options,
+        &mut jacobian,
+    );
+    let first_ss = first
+        .as_ref()
+        .map_or(f64::INFINITY, Identification::sum_of_squares);
+    match restarted {
+        Ok(mut second) if second.sum_of_squares() < first_ss => {
+            second.restart = Some(Restart {
+                reason,
+                first_sum_of_squares: first_ss,
+                kept_restart: true,
+            });
+            Ok(second)
+        }
+        _ => first.map(|mut result| {
+            result.restart = Some(Restart {
+                reason,
+                first_sum_of_squares: first_ss,
+                kept_restart: false,
+            });
+            result
+        }),
+    }
+}
+
+/// What the solve needs to know of the start.
+struct Before {
+    nominal: Geometry,
+    model_distances: Vec<f64>,
+    stats: ResidualStats,
+    identifiability: Identifiability,
+}
+
+/// Why and how an identification was restarted from the position-based solution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Restart {
+    /// What looked wrong with the solve from the nominal.
+    pub reason: String,
+    /// Its sum of squares (infinite when it failed).
+    pub first_sum_of_squares: f64,
+    /// Whether the restarted solve was better and is the result.
+    pub kept_restart: bool,
+}
+
+/// Registration residuals far above the distance residuals mark a fit that found distances
+/// but not the points. At a true optimum with noise sigma per coordinate, the registration rms
+/// is about 1.7 sigma and the distance rms about 1.1 sigma; a factor of 5 leaves room for
+/// model errors, while wrong minima seen in simulation exceed it by far (13.8 mm against
+/// 0.72 mm).
+fn suspicious_fit(result: &Identification, points: &[[f64; 3]]) -> Option<String> {
+    if !result.report.termination.converged() {
+        return Some(format!(
+            "the solve from the nominal did not converge ({})",
+            result.report.termination.describe()
+        ));
+    }
+    let model: Vec<[f64; 3]> = result.poses.iter().map(|p| p.position()).collect();
+    let registration = crate::register_points(&model, points).ok()?;
+    let distance_rms = result.after.rms_mm.max(1e-3);
+    (registration.rms_mm > 5.0 * distance_rms).then(|| {
+        format!(
+            "the measured points fit the identified model with rms {:.4} mm after registration, against {:.4} mm for the distances",
+            registration.rms_mm, result.after.rms_mm
+        )
+    })
+}
+
+fn solve_and_finish(
+    mut problem: DistanceProblem<'_>,
+    x0: &[f64],
+    before: &Before,
+    options: &IdentifyOptions,
+    jacobian: &mut Mat<f64>,
+) -> Result<Identification, IdentifyError> {
+    let selection = &options.selection;
+    let m = problem.residual_count();
     let solver_options = LmOptions {
         rank_rcond: options.rank_rcond,
         ..options.solver
     };
-    let result = levenberg_marquardt(&mut problem, &x0, &solver_options);
-    let geometry = Geometry::from_vector(&selection.insert(&nominal.to_vector(), &result.x))?;
-
+    let result = levenberg_marquardt(&mut problem, x0, &solver_options);
+    let geometry =
+        Geometry::from_vector(&selection.insert(&before.nominal.to_vector(), &result.x))?;
     // Re-evaluate at the solution so that poses, residuals and Jacobian all belong to it.
     let mut residuals_after = vec![0.0; m];
     let evaluated = problem.residuals(&result.x, &mut residuals_after).is_ok()
@@ -214,20 +329,21 @@ pub fn identify_distances(
         options.rank_rcond,
     );
     Ok(Identification {
-        nominal: *nominal,
+        nominal: before.nominal,
         geometry,
         selection: selection.clone(),
-        pairs: pairs.to_vec(),
+        pairs: problem.pairs().to_vec(),
         measured_distances: problem.measured().to_vec(),
         model_distances_after: problem_distances(&residuals_after, problem.measured()),
-        model_distances_before,
-        before: ResidualStats::of(&residuals_before),
+        model_distances_before: before.model_distances.clone(),
+        before: before.stats,
         after: ResidualStats::of(&residuals_after),
-        identifiability_before,
+        identifiability_before: before.identifiability.clone(),
         identifiability_after,
         uncertainty,
         report: result.report,
         poses: problem.poses().to_vec(),
+        restart: None,
     })
 }
 

@@ -35,6 +35,6 @@ pub use identifiability::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
     analyse_identifiability, analyse_solution, estimate_uncertainty,
 };
-pub use identify::{Identification, IdentifyOptions, ResidualStats, identify_distances};
+pub use identify::{Identification, IdentifyOptions, ResidualStats, Restart, identify_distances};
 pub use positions::{FRAME_PARAMETER_NAMES, PositionIdentification, identify_positions};
 pub use selection::ParameterSelection;

@@ -276,6 +276,7 @@ pub fn identify_positions(
         uncertainty,
         report: result.report,
         poses,
+        restart: None,
     };
     Ok(PositionIdentification {
         identification,
