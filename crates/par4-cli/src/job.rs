@@ -20,6 +20,10 @@ use serde::Deserialize;
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use toml::Spanned;
 
+mod sim;
+
+pub use sim::{Study, StudyJob};
+
 /// The kinds of job, named by the top-level `kind` key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JobKind {
@@ -74,12 +78,12 @@ pub struct Job {
 
 /// The typed configuration of a job, one variant per kind this build can read.
 ///
-/// `simulate` and `validate` jobs get their variants when their configs are written; until
-/// then [`Job::load`] refuses them by name (see `kind_not_in_this_build`).
 #[derive(Debug, Clone)]
 pub enum JobConfig {
     /// `kind = "identify"`.
     Identify(IdentifyJob),
+    /// `kind = "simulate"` or `kind = "validate"`.
+    Study(StudyJob),
 }
 
 impl Job {
@@ -132,7 +136,14 @@ impl Job {
                 })?)
             }
             JobKind::Simulate | JobKind::Validate => {
-                return Err(kind_not_in_this_build(&source, &kind, job_kind));
+                let raw: sim::RawStudyJob = source.parse()?;
+                JobConfig::Study(StudyJob::from_raw(
+                    Located {
+                        raw,
+                        source: &source,
+                    },
+                    job_kind == JobKind::Validate,
+                )?)
             }
         };
         Ok(Self {
@@ -145,8 +156,12 @@ impl Job {
 
     /// The kind of job.
     pub fn kind(&self) -> JobKind {
-        match self.config {
+        match &self.config {
             JobConfig::Identify(_) => JobKind::Identify,
+            JobConfig::Study(study) => match study.study {
+                Study::Simulate(_) => JobKind::Simulate,
+                Study::Validate(_) => JobKind::Validate,
+            },
         }
     }
 
@@ -154,6 +169,7 @@ impl Job {
     pub fn output(&self) -> &Path {
         match &self.config {
             JobConfig::Identify(job) => &job.output,
+            JobConfig::Study(job) => &job.output,
         }
     }
 
@@ -161,18 +177,9 @@ impl Job {
     pub fn summary(&self) -> String {
         match &self.config {
             JobConfig::Identify(job) => job.summary(),
+            JobConfig::Study(job) => job.summary(),
         }
     }
-}
-
-// PLACEHOLDER for the lead: `simulate` and `validate` are recognised kinds whose raw and typed
-// configs are not written yet. Refusing them here, by name, keeps `par4 check` from calling such
-// a job ok. Replace with `source.parse::<RawSimulateJob>()` + `TryFrom` like `identify`.
-fn kind_not_in_this_build(source: &Source, kind: &Spanned<String>, job: JobKind) -> anyhow::Error {
-    source.at(
-        kind.span(),
-        format!("kind `{job}` is not implemented in this build"),
-    )
 }
 
 // ---------------------------------------------------------------------------------------------

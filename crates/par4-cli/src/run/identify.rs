@@ -13,6 +13,7 @@ use serde_json::json;
 use crate::exit::CliError;
 use crate::job::{IdentifyJob, Measurements, Pairs, ResidualMode};
 use crate::output::OutputDir;
+use crate::progress::Progress;
 use crate::report::{self, IdentifyReport};
 use crate::run::RunOutcome;
 
@@ -77,6 +78,13 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         pairs.len(),
         options.selection.len()
     );
+    // With `pairs = "all"` on a large campaign the identification and the figures of every pair
+    // take seconds to minutes.
+    let spinner = Progress::spinner(format!(
+        "identifying {} parameters from {} pairs",
+        options.selection.len(),
+        pairs.len()
+    ));
     let (result, frame) = match job.mode {
         ResidualMode::Distances => (
             identify::identify_distances(&job.nominal, &joints, &points, &ids, &pairs, &options)?,
@@ -94,6 +102,10 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             (r.identification.clone(), Some(r))
         }
     };
+    spinner.set_message(format!(
+        "writing the results into {}",
+        out.final_path().display()
+    ));
     let converged = result.report.termination.converged();
     let header = format!(
         "identified by par4 from {} ({} measurements, {} pairs, {} parameters, mode {:?})\ntermination: {}",
@@ -132,16 +144,19 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     };
     out.write("report.md", report.markdown())?;
     out.write("report.html", report.html())?;
-    eprintln!(
-        "{}: {} after {} iterations; distance errors rms {:.4} -> {:.4} mm, max {:.4} -> {:.4} mm",
-        job.output.display(),
-        result.report.termination.describe(),
-        result.report.iterations,
-        result.before.rms_mm,
-        result.after.rms_mm,
-        result.before.max_mm,
-        result.after.max_mm
-    );
+    drop(spinner);
+    if !crate::progress::quiet() {
+        eprintln!(
+            "{}: {} after {} iterations; distance errors rms {:.4} -> {:.4} mm, max {:.4} -> {:.4} mm",
+            out.final_path().display(),
+            result.report.termination.describe(),
+            result.report.iterations,
+            result.before.rms_mm,
+            result.after.rms_mm,
+            result.before.max_mm,
+            result.after.max_mm
+        );
+    }
     Ok(if converged {
         RunOutcome::Success
     } else {

@@ -11,6 +11,7 @@
 //! [`ExitKind::Numerical`]: crate::exit::ExitKind::Numerical
 
 pub mod identify;
+pub mod study;
 
 use crate::exit::CliError;
 use crate::job::{Job, JobConfig};
@@ -30,5 +31,6 @@ pub enum RunOutcome {
 pub fn run(job: &Job, out: &OutputDir) -> Result<RunOutcome, CliError> {
     match &job.config {
         JobConfig::Identify(config) => identify::run_identify(config, out),
+        JobConfig::Study(config) => study::run_study(config, out),
     }
 }
