@@ -79,6 +79,7 @@ pub struct Job {
 /// The typed configuration of a job, one variant per kind this build can read.
 ///
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant, reason = "one job is read per process")]
 pub enum JobConfig {
     /// `kind = "identify"`.
     Identify(IdentifyJob),
@@ -1306,6 +1307,7 @@ mod tests {
                     config: JobConfig::Identify(job),
                     ..
                 }) => job,
+                Ok(other) => panic!("not an identify job: {:?}", other.kind()),
                 Err(e) => panic!("{e:#}"),
             }
         }
@@ -1580,11 +1582,8 @@ mod tests {
             e.contains(":1: invalid type: integer `3`, expected a string"),
             "{e}"
         );
-        let e = s.error("kind = \"validate\"\n");
-        assert!(
-            e.contains(":1: kind `validate` is not implemented in this build"),
-            "{e}"
-        );
+        let e = s.error("kind = \"validate\"\nrotation_steps = 19\n");
+        assert!(e.contains(":2: unknown key `rotation_steps`"), "{e}");
     }
 
     #[test]
@@ -1595,6 +1594,7 @@ mod tests {
                 config: JobConfig::Identify(job),
                 ..
             }) => job.measurements,
+            Ok(other) => panic!("not an identify job: {:?}", other.kind()),
             Err(e) => panic!("{e:#}"),
         };
         let Measurements::Csv { file, format } = load("job_ok.toml") else {
