@@ -146,7 +146,12 @@ fn run_job(path: &Path, output: Option<&Path>, force: bool) -> Result<(), CliErr
         job.label,
         out.final_path().display()
     );
-    let outcome = run::run(&job, &out)?;
+    // Errors of the run itself (too few distances, a refused rank-deficient selection, a bad
+    // row in a measurement file) would otherwise not say which job they come from.
+    let outcome = run::run(&job, &out).map_err(|e| CliError {
+        kind: e.kind,
+        source: e.source.context(job.label.clone()),
+    })?;
     let committed = out.commit()?;
     tracing::info!("results in {}", committed.display());
     match outcome {

@@ -10,6 +10,7 @@ mod job;
 mod kin;
 mod logging;
 mod output;
+mod progress;
 mod report;
 mod run;
 mod table;
@@ -32,6 +33,7 @@ fn main() -> ExitCode {
         }
     };
     logging::init(logging::level(cli.quiet, cli.verbose));
+    progress::set_quiet(cli.quiet);
     match cli.execute() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -137,6 +137,15 @@ pub(crate) fn validate_inputs(
                 points.len()
             )));
         }
+        // Finite coordinates beyond about 1e154 mm overflow when squared: the residuals could
+        // not be evaluated, and the solver would report that as a numerical failure.
+        if !crate::distances::distance(points[a], points[b]).is_finite() {
+            return Err(IdentifyError::Invalid(format!(
+                "pair {k} = ({a}, {b}): the distance between the measured points is not a \
+                 finite number of mm (coordinates {:?} and {:?})",
+                points[a], points[b]
+            )));
+        }
     }
     let residuals = pairs.len() * residuals_per_pair;
     if residuals < parameters {

@@ -25,6 +25,17 @@ pub fn html_escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// Tick labels of an axis of indices (pairs, singular values): whole numbers, and no label
+/// at a fractional tick, which plotters places on short axes and which would read as a
+/// rounded duplicate of its neighbour.
+fn index_label(x: &f64) -> String {
+    if x.fract() == 0.0 {
+        format!("{x:.0}")
+    } else {
+        String::new()
+    }
+}
+
 fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
@@ -49,6 +60,8 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
             let (top, bottom) = root.split_vertically(SIZE.1);
             let n = before.len().max(after.len()).max(1) as f64;
             let (lo, hi) = finite_range(before.iter().chain(after).copied());
+            // Headroom above the data for the legend, which would otherwise cover points.
+            let hi = hi + 0.25 * (hi - lo);
             let mut chart = ChartBuilder::on(&top)
                 .caption(title, ("sans-serif", 18))
                 .margin(12)
@@ -59,6 +72,7 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
             chart
                 .configure_mesh()
                 .x_desc("pair")
+                .x_label_formatter(&index_label)
                 .y_desc("Dn - Dr (mm)")
                 .draw()
                 .map_err(|e| e.to_string())?;
@@ -84,6 +98,7 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
                 .legend(|(x, y)| Cross::new((x, y), 4, RED.stroke_width(2)));
             chart
                 .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
                 .draw()
@@ -99,6 +114,7 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
                 .map_err(|e| e.to_string())?;
             zoom.configure_mesh()
                 .x_desc("pair")
+                .x_label_formatter(&index_label)
                 .y_desc("Dn - Dr (mm)")
                 .draw()
                 .map_err(|e| e.to_string())?;
@@ -179,6 +195,7 @@ pub fn spectrum(singular_values: &[f64], title: &str) -> String {
             chart
                 .configure_mesh()
                 .x_desc("index")
+                .x_label_formatter(&index_label)
                 .y_desc("log10 singular value")
                 .draw()
                 .map_err(|e| e.to_string())?;
@@ -195,17 +212,37 @@ pub fn spectrum(singular_values: &[f64], title: &str) -> String {
     })())
 }
 
-/// The correlation matrix as a heat map (blue -1, white 0, red +1), labelled with the names.
+/// The correlation matrix as a heat map (blue -1, white 0, red +1), labelled with the names,
+/// with a title and the colour scale beside it.
 pub fn correlation_heatmap(names: &[String], correlation: &[Vec<f64>]) -> String {
     let n = names.len();
     let cell = 22usize;
     let left = 90usize;
-    let top = 90usize;
-    let size = left + n * cell + 20;
+    let top = 110usize;
+    let scale_x = left + n * cell + 24;
+    let size = scale_x + 60;
     let mut svg = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size}\" height=\"{}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
-        top + n * cell + 20
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size}\" height=\"{}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n<text x=\"{}\" y=\"20\" text-anchor=\"middle\" font-size=\"16\">Correlation of the identified parameters</text>\n",
+        top + n * cell + 20,
+        size / 2
     );
+    // The colour scale: +1 red at the top, 0 white, -1 blue at the bottom.
+    let scale_height = (n * cell).max(60);
+    svg.push_str(&format!(
+        "<defs><linearGradient id=\"rho-scale\" x1=\"0\" y1=\"0\" x2=\"0\" y2=\"1\"><stop offset=\"0\" stop-color=\"rgb(255,0,0)\"/><stop offset=\"0.5\" stop-color=\"white\"/><stop offset=\"1\" stop-color=\"rgb(0,0,255)\"/></linearGradient></defs>\n<rect x=\"{scale_x}\" y=\"{top}\" width=\"14\" height=\"{scale_height}\" fill=\"url(#rho-scale)\" stroke=\"#999\"/>\n"
+    ));
+    for (label, at) in [("+1", 0.0), ("0", 0.5), ("-1", 1.0)] {
+        let y = top as f64 + at * scale_height as f64 + 4.0;
+        svg.push_str(&format!(
+            "<text x=\"{}\" y=\"{y}\">{label}</text>\n",
+            scale_x + 18
+        ));
+    }
+    svg.push_str(&format!(
+        "<text x=\"{}\" y=\"{}\">rho</text>\n",
+        scale_x,
+        top - 8
+    ));
     for (i, name) in names.iter().enumerate() {
         let y = top + i * cell + cell / 2 + 4;
         svg.push_str(&format!(

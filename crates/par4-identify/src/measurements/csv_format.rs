@@ -323,7 +323,15 @@ impl Layout {
         }
         let mut point = [0.0; 3];
         for k in 0..3 {
-            point[k] = value(&self.xyz[k])? * format.length_unit.to_mm();
+            let column = &self.xyz[k];
+            point[k] = table::length_mm(
+                table::cell(record, column, source)?,
+                format.decimal_comma,
+                format.length_unit,
+                &column.label,
+                source,
+                record.line,
+            )?;
         }
         let id = match &self.id {
             Some(column) => {

@@ -157,14 +157,15 @@ pub(crate) struct Shot<'a> {
     pub joints: &'a Joints,
 }
 
-/// Mean point of the shots and the largest distance of a shot to it.
+/// Mean point of the shots and the largest distance of a shot to it, or `None` when finite
+/// shots are so far apart (beyond about 1e154 mm) that either overflows.
 ///
 /// The mean is taken as the first shot plus the mean offset to it, so identical shots
 /// average to exactly themselves and large tracker coordinates (metres away from the tracker)
 /// lose no digits to the summation.
-pub(crate) fn mean_and_spread(points: &[[f64; 3]]) -> ([f64; 3], f64) {
+pub(crate) fn mean_and_spread(points: &[[f64; 3]]) -> Option<([f64; 3], f64)> {
     let Some(first) = points.first() else {
-        return ([0.0; 3], 0.0);
+        return Some(([0.0; 3], 0.0));
     };
     let n = points.len() as f64;
     let mut offset = [0.0; 3];
@@ -180,7 +181,8 @@ pub(crate) fn mean_and_spread(points: &[[f64; 3]]) -> ([f64; 3], f64) {
             ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2)).sqrt()
         })
         .fold(0.0, f64::max);
-    (mean, spread)
+    // For finite shots a distance can only be NaN if the mean is not finite.
+    (mean.iter().all(|v| v.is_finite()) && spread.is_finite()).then_some((mean, spread))
 }
 
 /// Averages the shots of one id after checking that they were taken at the same joints.
@@ -226,6 +228,20 @@ pub(crate) fn average_shots(
     }
     let joints = Joints([0, 1, 2, 3].map(|k| first.joints.0[k] + offset[k] / n));
     let points: Vec<[f64; 3]> = shots.iter().map(|s| s.point).collect();
-    let (mean, spread) = mean_and_spread(&points);
+    let Some((mean, spread)) = mean_and_spread(&points) else {
+        return Err(crate::IdentifyError::Parse {
+            path: source.to_string(),
+            line: first.line,
+            message: format!(
+                "the shots of id `{id}` (lines {}) are too far apart to be averaged: their \
+                 mean or spread is not a finite number of mm",
+                shots
+                    .iter()
+                    .map(|s| s.line.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        });
+    };
     Ok((joints, mean, spread))
 }

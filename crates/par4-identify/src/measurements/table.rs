@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use super::Delimiter;
+use super::{Delimiter, LengthUnit};
 use crate::IdentifyError;
 
 /// One non-blank, non-comment line cut into trimmed cells.
@@ -326,6 +326,27 @@ pub(crate) fn number(
         return Err(fail(format!("{column}: `{text}` is not a finite number")));
     }
     Ok(value)
+}
+
+/// A length cell in mm: [`number`] times the factor of `unit`. A finite number can overflow
+/// on the way (`1e307` m), and the readers promise finite mm.
+pub(crate) fn length_mm(
+    text: &str,
+    decimal_comma: bool,
+    unit: LengthUnit,
+    column: &str,
+    source: &str,
+    line: usize,
+) -> Result<f64, IdentifyError> {
+    let mm = number(text, decimal_comma, column, source, line)? * unit.to_mm();
+    if !mm.is_finite() {
+        return Err(IdentifyError::Parse {
+            path: source.to_string(),
+            line,
+            message: format!("{column}: `{text}` is out of range: not a finite number of mm"),
+        });
+    }
+    Ok(mm)
 }
 
 #[cfg(test)]

@@ -79,13 +79,14 @@ pub fn parse_tracker_export(
         let mut point = [0.0; 3];
         for k in 0..3 {
             let label = format!("field {}", EXPORT_FIELDS[3 + k]);
-            point[k] = table::number(
+            point[k] = table::length_mm(
                 &record.cells[3 + k],
                 format.decimal_comma,
+                format.length_unit,
                 &label,
                 source,
                 record.line,
-            )? * format.length_unit.to_mm();
+            )?;
         }
         points.push(TrackerPoint {
             collection: record.cells[0].clone(),
@@ -329,7 +330,17 @@ pub fn join_by_name_with(
             }
         };
         let coordinates: Vec<[f64; 3]> = target_shots.iter().map(|p| p.point).collect();
-        let (point, spread_mm) = mean_and_spread(&coordinates);
+        let Some((point, spread_mm)) = mean_and_spread(&coordinates) else {
+            return Err(IdentifyError::Invalid(format!(
+                "{source}: the shots of target `{name}` (tracker export lines {}) are too far \
+                 apart to be averaged: their mean or spread is not a finite number of mm",
+                target_shots
+                    .iter()
+                    .map(|p| p.line.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        };
         rows.push(Measurement {
             id: Some(name.clone()),
             joints: *q,

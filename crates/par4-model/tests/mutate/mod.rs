@@ -100,6 +100,36 @@ pub fn at(pos: Pos, len: usize) -> usize {
     ((len as u128 * u128::from(pos)) >> 64) as usize
 }
 
+/// Values that replace a whole cell: extremes of `f64` (finite values whose square or product
+/// with a unit factor overflows, subnormals), non-finite spellings, empty and text cells.
+pub const CELLS: &[&str] = &[
+    "1e307",
+    "-1.7e308",
+    "1.7976931348623157e308",
+    "1e200",
+    "-1e160",
+    "1e155",
+    "1e-320",
+    "5e-324",
+    "1e999",
+    "NaN",
+    "inf",
+    "-inf",
+    "",
+    "0",
+    "-0",
+    "1e15",
+    "0.5",
+    "0,5",
+    "-0,5e300",
+    "123456789012345678901234567890",
+    "\"\"",
+    "\"1,5\"",
+    "P001",
+    "x",
+    "q0",
+];
+
 /// One edit of a byte string.
 #[derive(Debug, Clone)]
 pub enum Mutation {
@@ -111,6 +141,8 @@ pub enum Mutation {
     Delete(Pos, u8),
     /// Insert bytes (a token or random bytes).
     Insert(Pos, Vec<u8>),
+    /// Replace the cell (the run of bytes between delimiters) around a position.
+    ReplaceCell(Pos, &'static str),
     /// Repeat a line right after itself.
     DuplicateLine(Pos),
     /// Remove a line.
@@ -153,6 +185,8 @@ pub fn mutation() -> impl Strategy<Value = Mutation> {
         1 => (any::<Pos>(), any::<u8>()).prop_map(|(i, b)| Mutation::Set(i, b)),
         2 => (any::<Pos>(), 1u8..12).prop_map(|(i, n)| Mutation::Delete(i, n)),
         4 => (any::<Pos>(), insertion()).prop_map(|(i, t)| Mutation::Insert(i, t)),
+        2 => (any::<Pos>(), proptest::sample::select(CELLS))
+            .prop_map(|(i, c)| Mutation::ReplaceCell(i, c)),
         2 => any::<Pos>().prop_map(Mutation::DuplicateLine),
         1 => any::<Pos>().prop_map(Mutation::DeleteLine),
         1 => (any::<Pos>(), any::<Pos>()).prop_map(|(a, b)| Mutation::SwapLines(a, b)),
@@ -193,6 +227,19 @@ pub fn apply(base: &[u8], edits: &[Mutation]) -> Vec<u8> {
                 let start = at(*i, len + 1);
                 bytes.splice(start..start, token.iter().copied());
             }
+            Mutation::ReplaceCell(i, cell) if len > 0 => {
+                let delimiter = |b: &u8| b",;\t \n\r=".contains(b);
+                let mid = at(*i, len);
+                let start = bytes[..mid]
+                    .iter()
+                    .rposition(delimiter)
+                    .map_or(0, |k| k + 1);
+                let end = bytes[mid..]
+                    .iter()
+                    .position(delimiter)
+                    .map_or(len, |k| mid + k);
+                bytes.splice(start..end, cell.bytes());
+            }
             Mutation::DuplicateLine(i) => {
                 let lines = lines(&bytes);
                 if !lines.is_empty() {
@@ -228,7 +275,10 @@ pub fn apply(base: &[u8], edits: &[Mutation]) -> Vec<u8> {
                 bytes.truncate(keep);
             }
             // An edit of a byte in an empty input has nothing to act on.
-            Mutation::Flip(..) | Mutation::Set(..) | Mutation::Delete(..) => {}
+            Mutation::Flip(..)
+            | Mutation::Set(..)
+            | Mutation::Delete(..)
+            | Mutation::ReplaceCell(..) => {}
         }
     }
     bytes
@@ -380,6 +430,15 @@ mod tests {
         assert_eq!(edit(Mutation::Delete(pos(0, 12), 4)), b"1,2\n3,4\n");
         assert_eq!(edit(Mutation::Flip(pos(0, 12), 0)), b"`,b\n1,2\n3,4\n");
         assert_eq!(apply(b"", &[Mutation::Flip(0, 3)]), b"");
+        assert_eq!(
+            edit(Mutation::ReplaceCell(pos(6, 12), "1e307")),
+            b"a,b\n1,1e307\n3,4\n"
+        );
+        // At a delimiter, the cell that it ends is replaced.
+        assert_eq!(
+            edit(Mutation::ReplaceCell(pos(3, 12), "x")),
+            b"a,x\n1,2\n3,4\n"
+        );
         // A last line without `\n` is duplicated onto a line of its own.
         assert_eq!(
             apply(b"a\nb", &[Mutation::DuplicateLine(pos(1, 2))]),
