@@ -1,6 +1,6 @@
 //! The distance problem of eq. 19: r_k(K) = D^n_k(K) - D^r_k over the measured pairs.
 
-use faer::MatMut;
+use faer::{Mat, MatMut};
 use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
 
 use crate::solver::{EvaluationFailed, LeastSquaresProblem};
@@ -55,6 +55,44 @@ pub struct DistanceProblem<'a> {
     tracker: ModeTracker,
     /// Per pair, the unit vector from b to a at the last Jacobian.
     directions: Vec<[f64; 3]>,
+    /// The last successful residual evaluation, and the last Jacobian: the solver and the
+    /// analysis around it ask for both at the same points (x0, the solution) more than once.
+    residual_memo: Memo<Vec<f64>>,
+    jacobian_memo: Memo<Mat<f64>>,
+}
+
+/// Largest Jacobian (entries) kept in the memo.
+const JACOBIAN_MEMO_ENTRIES: usize = 20_000;
+
+/// A value and the unknowns it was computed at.
+struct Memo<T> {
+    x: Vec<f64>,
+    value: T,
+    valid: bool,
+}
+
+impl<T> Memo<T> {
+    fn new(n: usize, value: T) -> Self {
+        Self {
+            x: vec![f64::NAN; n],
+            value,
+            valid: false,
+        }
+    }
+
+    fn hit(&self, x: &[f64]) -> bool {
+        self.valid
+            && self
+                .x
+                .iter()
+                .zip(x)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
+    fn store(&mut self, x: &[f64]) {
+        self.x.copy_from_slice(x);
+        self.valid = true;
+    }
 }
 
 impl<'a> DistanceProblem<'a> {
@@ -76,6 +114,15 @@ impl<'a> DistanceProblem<'a> {
             measured: measured_distances(points, pairs),
             tracker: ModeTracker::new(nominal, joints, start_poses, selection.len()),
             directions: vec![[0.0; 3]; pairs.len()],
+            residual_memo: Memo::new(selection.len(), vec![0.0; pairs.len()]),
+            jacobian_memo: Memo::new(
+                selection.len(),
+                if pairs.len() * selection.len() <= JACOBIAN_MEMO_ENTRIES {
+                    Mat::zeros(pairs.len(), selection.len())
+                } else {
+                    Mat::zeros(0, 0)
+                },
+            ),
         }
     }
 
@@ -105,6 +152,12 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
     }
 
     fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed> {
+        if self.residual_memo.hit(x) {
+            residuals.copy_from_slice(&self.residual_memo.value);
+            return Ok(());
+        }
+        // A failed evaluation leaves the trial poses half written.
+        self.residual_memo.valid = false;
         let geometry = Geometry::from_vector(&self.selection.insert(&self.base, x))
             .map_err(|_| EvaluationFailed)?;
         self.tracker
@@ -113,6 +166,8 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         for (k, &(a, b)) in self.pairs.iter().enumerate() {
             residuals[k] = distance(poses[a].position(), poses[b].position()) - self.measured[k];
         }
+        self.residual_memo.value.copy_from_slice(residuals);
+        self.residual_memo.store(x);
         Ok(())
     }
 
@@ -121,6 +176,12 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         x: &[f64],
         mut jacobian: MatMut<'_, f64>,
     ) -> Result<(), EvaluationFailed> {
+        if self.jacobian_memo.hit(x) {
+            // The accepted state is still at x: only `accept` moves it.
+            jacobian.copy_from(&self.jacobian_memo.value);
+            return Ok(());
+        }
+        self.jacobian_memo.valid = false;
         // The solver only asks for the Jacobian at the point it has just accepted.
         self.tracker.accept(x, self.joints, self.selection)?;
         let n = self.selection.len();
@@ -156,6 +217,12 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
                     + u[1] * (sa[n + c] - sb[n + c])
                     + u[2] * (sa[2 * n + c] - sb[2 * n + c]);
             }
+        }
+        // Copying a large Jacobian (all pairs: 7140 x 22) into the memo at every iteration
+        // costs more than the two recomputations it would save.
+        if self.pairs.len() * n <= JACOBIAN_MEMO_ENTRIES {
+            self.jacobian_memo.value.copy_from(&jacobian);
+            self.jacobian_memo.store(x);
         }
         Ok(())
     }

@@ -102,7 +102,10 @@ fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
     let (m, n) = (jacobian.nrows(), jacobian.ncols());
     let scales: Vec<f64> = (0..n)
         .map(|c| {
-            let norm = jacobian.col(c).norm_l2();
+            let norm = match jacobian.col(c).try_as_col_major() {
+                Some(col) => crate::solver::column_norm(col.as_slice()),
+                None => jacobian.col(c).norm_l2(),
+            };
             if norm > 0.0 { norm } else { 1.0 }
         })
         .collect();

@@ -453,7 +453,7 @@ impl Run<'_> {
                 return Termination::JacobianEvaluationFailed;
             }
             for (j, norm) in ws.column_norms.iter_mut().enumerate() {
-                *norm = ws.jacobian.col(j).norm_l2();
+                *norm = column_norm(ws.jacobian.col_as_slice(j));
             }
             let first = report.iterations == 1;
             if first {
@@ -728,8 +728,54 @@ fn reduction(r: &[f64], r_new: &[f64]) -> f64 {
     compensated_dot(r.iter().zip(r_new).map(|(&a, &b)| (a - b, a + b)))
 }
 
+/// The Euclidean norm of a column: a plain sum of squares with four accumulators, which is
+/// several times faster than faer's overflow-safe `norm_l2` (a quarter of the run time on the
+/// 7140-row all-pairs problem); MINPACK's `enorm` idea of rescaling is kept for the rare column
+/// whose sum of squares overflows or underflows.
+pub(crate) fn column_norm(column: &[f64]) -> f64 {
+    let mut acc = [0.0_f64; 4];
+    let chunks = column.chunks_exact(4);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] * c[k];
+        }
+    }
+    let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for v in tail {
+        sum += v * v;
+    }
+    if sum.is_finite() && sum > 1e-280 {
+        return sum.sqrt();
+    }
+    let scale = column.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if !(scale > 0.0) || !scale.is_finite() {
+        return if scale.is_nan() { f64::NAN } else { scale };
+    }
+    scale
+        * column
+            .iter()
+            .map(|v| (v / scale) * (v / scale))
+            .sum::<f64>()
+            .sqrt()
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn column_norm_is_accurate_and_safe_at_the_extremes() {
+        let v: Vec<f64> = (1..=7).map(f64::from).collect();
+        assert!((column_norm(&v) - 140f64.sqrt()).abs() < 1e-14);
+        assert_eq!(column_norm(&[]), 0.0);
+        assert_eq!(column_norm(&[0.0; 5]), 0.0);
+        let big = [3e200, 4e200];
+        assert!((column_norm(&big) / 5e200 - 1.0).abs() < 1e-15);
+        let tiny = [3e-200, 4e-200];
+        assert!((column_norm(&tiny) / 5e-200 - 1.0).abs() < 1e-15);
+        assert!(column_norm(&[1.0, f64::NAN]).is_nan());
+        assert_eq!(column_norm(&[1.0, f64::INFINITY]), f64::INFINITY);
+    }
+
     use super::*;
 
     #[test]

@@ -52,6 +52,19 @@ fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 /// The paper's Fig. 7/8: the error D^n - D^r of each pair, before (blue dots) and after (red
 /// crosses) calibration. With very different scales the "after" series is also drawn alone.
 pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
+    // All pairs of a large campaign (600 points give 179,700) would make a figure of tens of
+    // megabytes: beyond MAX_MARKERS, every k-th pair is drawn and the caption says so.
+    const MAX_MARKERS: usize = 5000;
+    let count = before.len().max(after.len());
+    if count > MAX_MARKERS {
+        let stride = count.div_ceil(MAX_MARKERS);
+        let thin = |v: &[f64]| v.iter().step_by(stride).copied().collect::<Vec<f64>>();
+        return distance_errors(
+            &thin(before),
+            &thin(after),
+            &format!("{title} (every {stride}th of {count} pairs)"),
+        );
+    }
     or_message((|| {
         let mut svg = String::new();
         {

@@ -35,14 +35,16 @@ pub fn run_study(job: &StudyJob, out: &OutputDir) -> Result<RunOutcome, CliError
                 "report.html",
                 render_html("par4 simulation report", &sections, &figures),
             )?;
-            eprintln!(
-                "{} runs: median max distance error {:.4} mm before, {:.5} mm after; median max parameter error {:.4} mm, {:.5} deg",
-                summary.completed_runs,
-                summary.distance_error_before_mm.max.median,
-                summary.distance_error_after_mm.max.median,
-                summary.parameter_error.max_linear_mm.median,
-                summary.parameter_error.max_angular_deg.median
-            );
+            if !crate::progress::quiet() {
+                eprintln!(
+                    "{} runs: median max distance error {:.4} mm before, {:.5} mm after; median max parameter error {:.4} mm, {:.5} deg",
+                    summary.completed_runs,
+                    summary.distance_error_before_mm.max.median,
+                    summary.distance_error_after_mm.max.median,
+                    summary.parameter_error.max_linear_mm.median,
+                    summary.parameter_error.max_angular_deg.median
+                );
+            }
             Ok(RunOutcome::Success)
         }
         Study::Validate(config) => {
@@ -65,14 +67,16 @@ pub fn run_study(job: &StudyJob, out: &OutputDir) -> Result<RunOutcome, CliError
                 render_html("par4 validation report", &sections, &figures),
             )?;
             let v = &study.validation;
-            eprintln!(
-                "{} runs: rotation drift {:.3} -> {:.3} mm, absolute accuracy mean {:.3} -> {:.3} mm",
-                study.completed_runs,
-                v.rotation_drift_mm.before,
-                v.rotation_drift_mm.after,
-                v.absolute_accuracy_mm.before.mean,
-                v.absolute_accuracy_mm.after.mean
-            );
+            if !crate::progress::quiet() {
+                eprintln!(
+                    "{} runs: rotation drift {:.3} -> {:.3} mm, absolute accuracy mean {:.3} -> {:.3} mm",
+                    study.completed_runs,
+                    v.rotation_drift_mm.before,
+                    v.rotation_drift_mm.after,
+                    v.absolute_accuracy_mm.before.mean,
+                    v.absolute_accuracy_mm.after.mean
+                );
+            }
             Ok(RunOutcome::Success)
         }
     }
