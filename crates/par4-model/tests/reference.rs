@@ -200,3 +200,36 @@ fn home_pose_matches_the_reference_convention() {
         assert!((qi - -5.58638462).abs() < 1e-7, "{qi}");
     }
 }
+
+#[test]
+fn table1_fixture_is_the_nominal_plus_the_papers_errors() {
+    // Table I of the paper, as printed (deg for q, mm otherwise); alpha has no error.
+    let dq = [-0.1, 0.2, -0.3, 0.1];
+    let dxp = [0.0, -1.0, -2.0, -2.0];
+    let dyp = [0.0, -3.0, -3.0, 1.0];
+    let dzp = [0.0, 2.0, -1.0, 3.0];
+    let dl = [2.0, 3.0, 3.0, -1.0];
+    let d_forearm = [-1.0, 1.0, 1.0, -3.0];
+    let nominal = geometry("nominal");
+    assert_eq!(nominal, Geometry::par4_nominal());
+    for file in ["table1_errors.toml", "table1_true.toml"] {
+        let truth = Geometry::load(fixtures().join(file)).unwrap();
+        for i in 0..4 {
+            let (t, n) = (&truth.chains[i], &nominal.chains[i]);
+            assert!(
+                ((t.q_offset - n.q_offset).to_degrees() - dq[i]).abs() < 1e-12,
+                "{file} q{i}"
+            );
+            assert!((t.xp - n.xp - dxp[i]).abs() < 1e-12, "{file} xp{i}");
+            assert!((t.yp - n.yp - dyp[i]).abs() < 1e-12, "{file} yp{i}");
+            assert!((t.zp - n.zp - dzp[i]).abs() < 1e-12, "{file} zp{i}");
+            assert!((t.arm - n.arm - dl[i]).abs() < 1e-12, "{file} arm{i}");
+            assert!(
+                (t.forearm - n.forearm - d_forearm[i]).abs() < 1e-12,
+                "{file} forearm{i}"
+            );
+            assert_eq!(t.alpha, n.alpha, "{file} alpha{i}");
+        }
+        assert!((truth.h - nominal.h - 1.0).abs() < 1e-12, "{file} h");
+    }
+}
