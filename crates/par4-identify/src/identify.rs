@@ -283,10 +283,11 @@ pub struct Restart {
 }
 
 /// Registration residuals far above the distance residuals mark a fit that found distances
-/// but not the points. At a true optimum with noise sigma per coordinate, the registration rms
-/// is about 1.7 sigma and the distance rms about 1.1 sigma; a factor of 5 leaves room for
-/// model errors, while wrong minima seen in simulation exceed it by far (13.8 mm against
-/// 0.72 mm).
+/// but not the points. At a true optimum the ratio of the two rms was 1.72 for campaign_a and
+/// 1.7 to 2.3 over simulated Table I runs, and 2.9 to 22 at the wrong minima of those runs.
+/// A restart that was not needed costs time only: the better optimum is kept.
+const RESTART_RATIO: f64 = 2.5;
+
 fn suspicious_fit(result: &Identification, points: &[[f64; 3]]) -> Option<String> {
     if !result.report.termination.converged() {
         return Some(format!(
@@ -297,7 +298,7 @@ fn suspicious_fit(result: &Identification, points: &[[f64; 3]]) -> Option<String
     let model: Vec<[f64; 3]> = result.poses.iter().map(|p| p.position()).collect();
     let registration = crate::register_points(&model, points).ok()?;
     let distance_rms = result.after.rms_mm.max(1e-3);
-    (registration.rms_mm > 5.0 * distance_rms).then(|| {
+    (registration.rms_mm > RESTART_RATIO * distance_rms).then(|| {
         format!(
             "the measured points fit the identified model with rms {:.4} mm after registration, against {:.4} mm for the distances",
             registration.rms_mm, result.after.rms_mm

@@ -145,6 +145,19 @@ impl IdentifyReport<'_> {
             "| sum of squares | {:.6e} -> {:.10e} mm^2 |",
             rep.initial_sum_of_squares, rep.final_sum_of_squares
         );
+        if let Some(restart) = &r.restart {
+            let _ = writeln!(
+                s,
+                "| restart from the position-based solution | {} (why: {}; the first solve's sum of squares {:.6e} mm^2) |",
+                if restart.kept_restart {
+                    "kept"
+                } else {
+                    "tried, not better"
+                },
+                restart.reason,
+                restart.first_sum_of_squares
+            );
+        }
         let history: Vec<String> = rep
             .cost_history
             .iter()

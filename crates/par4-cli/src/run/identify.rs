@@ -268,6 +268,9 @@ fn summary_json(
             "b": result.selection.names().get(j).copied().unwrap_or("frame"),
             "rho": rho,
         })).collect::<Vec<_>>(),
+        "restart": result.restart.as_ref().map(|r| json!({
+            "reason": r.reason, "kept": r.kept_restart, "first_sum_of_squares_mm2": finite_or_null(r.first_sum_of_squares),
+        })),
         "repeated_targets": data.repeated_targets(),
         "max_shot_spread_mm": data.max_spread_mm(),
     });
