@@ -1,4 +1,57 @@
-//! # par4-identify (under construction)
+//! # par4-identify: geometric identification of Par4 from laser-tracker measurements
+//!
+//! A campaign is a set of measurements i = 1..N: the joint readings q_i of the four motors and
+//! the point m_i of the plate's reflector B'0, measured by a laser tracker in its own, unknown
+//! frame. For pairs (a, b) of measurements, Corbel et al. (MMAR'06, eq. 19) identify the
+//! geometry K by
+//!
+//! min_K sum_k (D^n_k(K) - D^r_k)^2,  D^n_k = |p(q_a, K) - p(q_b, K)|,  D^r_k = |m_a - m_b|,
+//!
+//! where p(q, K) is B'0 from the forward kinematics of par4-model. Distances do not depend on
+//! the tracker frame. The Jacobian is analytic: dr_k/dK = u_k^T (dp_a/dK - dp_b/dK) with u_k
+//! the unit vector between the two points and dp/dK from the pose sensitivity
+//! dx/dK = -(df/dx)^-1 df/dK of the model.
+//!
+//! - [`identify_distances`]: the distance problem, solved from the nominal by
+//!   [`levenberg_marquardt`] (MINPACK lmder: scaled trust region, compressed Jacobian on faer),
+//!   each point's assembly mode tracked, with [`Identifiability`] (SVD of the column-scaled
+//!   Jacobian, null space in named parameters) and [`Uncertainty`] (sigma^2 (J^T J)^-1,
+//!   correlations) before and after;
+//! - [`identify_positions`]: the measured positions with the tracker frame (eq. 22-25) as six
+//!   more unknowns; [`register_points`] is the closed-form Kabsch registration;
+//! - [`read_measurements`], [`read_tracker_export`], [`read_joint_log`], [`join_by_name`],
+//!   [`PairSelection`], [`read_pairs`]: the data, from many file dialects, with errors that name
+//!   the file, the line and the column.
+//!
+//! ```
+//! use par4_identify::{IdentifyOptions, PairSelection, identify_distances};
+//! use par4_model::{Geometry, Joints, Pose};
+//!
+//! // A robot whose arm 0 is 2 mm longer than the nominal, measured at 60 poses by a tracker
+//! // whose frame is shifted and turned.
+//! let nominal = Geometry::par4_nominal();
+//! let mut real = nominal;
+//! real.chains[0].arm += 2.0;
+//! let (nominal_model, real_model) = (nominal.kinematics(), real.kinematics());
+//! let (mut joints, mut points) = (Vec::new(), Vec::new());
+//! for k in 0..60 {
+//!     let t = k as f64;
+//!     let commanded = Pose::from_degrees(150.0 * (0.7 * t).sin(), -50.0 + 150.0 * (1.3 * t).cos(), -420.0 + 80.0 * (0.4 * t).sin(), 30.0 * (0.9 * t).sin());
+//!     let q = nominal_model.ikm(&commanded)?;
+//!     let p = real_model.fkm_cold(&q)?.position();
+//!     joints.push(q);
+//!     points.push([p[1] + 1000.0, -p[0] + 2000.0, p[2] - 500.0]);
+//! }
+//! let options = IdentifyOptions {
+//!     selection: par4_identify::ParameterSelection::from_names(&["arm0", "arm1", "arm2", "arm3"])?,
+//!     ..IdentifyOptions::default()
+//! };
+//! let pairs = PairSelection::Consecutive.pairs(joints.len())?;
+//! let result = identify_distances(&nominal, &joints, &points, &[], &pairs, &options)?;
+//! assert!(result.report.termination.converged());
+//! assert!((result.geometry.chains[0].arm - real.chains[0].arm).abs() < 1e-6);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 mod error;
 

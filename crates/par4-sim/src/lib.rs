@@ -19,10 +19,14 @@
 //! not depend on the number of threads. `docs/simulation.md` explains every interpretation of
 //! the paper made here.
 //!
-//! ```no_run
+//! ```
 //! use par4_sim::{SimulationConfig, simulate};
 //!
-//! let summary = simulate(&SimulationConfig::table1(), None)?;
+//! // Table I with 8 runs instead of 200.
+//! let config = SimulationConfig { runs: 8, ..SimulationConfig::table1() };
+//! let summary = simulate(&config, None)?;
+//! assert_eq!(summary.runs, 8);
+//! assert!(summary.distance_error_after_mm.max.median < 0.05);
 //! println!("median max distance error after: {} mm", summary.distance_error_after_mm.max.median);
 //! # Ok::<(), par4_sim::SimError>(())
 //! ```
