@@ -290,3 +290,77 @@ pub fn identify_positions(
         positions_after: ResidualStats::of(&point_errors(&residuals_after)),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use par4_model::{Pose, parameter_kind};
+
+    #[test]
+    fn position_jacobian_matches_finite_differences() {
+        let mut truth = Geometry::par4_nominal();
+        truth.chains[1].arm += 2.0;
+        truth.chains[2].q_offset += 0.2_f64.to_radians();
+        let model = Geometry::par4_nominal().kinematics();
+        let frame = RigidTransform::from_euler_zyx(0.7, -0.2, 0.15, [1500.0, -800.0, 300.0]);
+        let mut joints = Vec::new();
+        let mut points = Vec::new();
+        for k in 0..12 {
+            let t = k as f64;
+            let pose = Pose::from_degrees(
+                120.0 * (0.9 * t).sin(),
+                -50.0 + 120.0 * (1.7 * t).cos(),
+                -430.0 + 60.0 * (0.5 * t).sin(),
+                25.0 * (1.1 * t).sin(),
+            );
+            let q = model.ikm(&pose).unwrap();
+            let p = truth.kinematics().fkm_cold(&q).unwrap().position();
+            joints.push(q);
+            points.push(frame.apply(p));
+        }
+        let nominal = Geometry::par4_nominal();
+        let selection = ParameterSelection::paper_default();
+        let start = crate::cold_poses(&nominal, &joints, &[]).unwrap();
+        let mut problem = PositionProblem {
+            base: nominal.to_vector(),
+            selection: &selection,
+            joints: &joints,
+            points: &points,
+            tracker: ModeTracker::new(&nominal, &joints, start, selection.len()),
+        };
+        let (phi, gamma, psi) = frame.euler_zyx();
+        let mut x0 = selection.extract(&nominal);
+        x0.extend_from_slice(&[phi + 0.01, gamma - 0.01, psi + 0.02, 1490.0, -790.0, 310.0]);
+        let (m, n) = (problem.residual_count(), problem.parameter_count());
+        let mut r = vec![0.0; m];
+        problem.residuals(&x0, &mut r).unwrap();
+        let mut jacobian = Mat::<f64>::zeros(m, n);
+        problem.jacobian(&x0, jacobian.as_mut()).unwrap();
+        for col in 0..n {
+            let angle = if col < selection.len() {
+                parameter_kind(selection.indices()[col]) == ParameterKind::Angle
+            } else {
+                col < selection.len() + 3
+            };
+            let step = if angle { 1e-6 } else { 1e-4 };
+            let mut eval = |delta: f64| {
+                let mut x = x0.clone();
+                x[col] += delta;
+                let mut out = vec![0.0; m];
+                problem.residuals(&x, &mut out).unwrap();
+                out
+            };
+            let (plus, minus) = (eval(step), eval(-step));
+            for k in 0..m {
+                let fd = (plus[k] - minus[k]) / (2.0 * step);
+                let analytic = jacobian[(k, col)];
+                // Points about 2 m away: their coordinates carry ~1e-12 mm of rounding.
+                let tolerance = 1e-6 * analytic.abs().max(1.0) + 1e-9 / step;
+                assert!(
+                    (fd - analytic).abs() <= tolerance,
+                    "row {k}, column {col}: {analytic} vs {fd}"
+                );
+            }
+        }
+    }
+}
