@@ -6,7 +6,7 @@ use faer::Mat;
 use par4_identify::{
     DistanceProblem, LeastSquaresProblem, PairSelection, ParameterSelection, cold_poses,
 };
-use par4_model::{Geometry, ParameterKind, parameter_kind};
+use par4_model::{ParameterKind, parameter_kind};
 use proptest::prelude::*;
 
 proptest! {
