@@ -40,6 +40,9 @@ pub(crate) enum Rejection {
     NotNearBoundary(f64),
     Fkm(&'static str, ModelError),
     Disagree(&'static str, f64),
+    /// The pose reached closes some chain on the other IKM branch (the other elbow): its IKM
+    /// does not give back the joints that drove it there.
+    OtherBranch(&'static str, f64),
 }
 
 impl fmt::Display for Rejection {
@@ -54,6 +57,10 @@ impl fmt::Display for Rejection {
                 "largest normalised joint {s:.3} is not in the boundary band"
             ),
             Self::Fkm(who, e) => write!(f, "{who} FKM failed ({e})"),
+            Self::OtherBranch(who, dq) => write!(
+                f,
+                "the {who} robot reaches a pose whose IKM differs from its joints by {dq:.3e} rad (another working mode)"
+            ),
             Self::Disagree(who, d) => {
                 write!(
                     f,
@@ -157,7 +164,19 @@ pub(crate) fn true_pose(
     limits: &WorkspaceLimits,
 ) -> Result<Pose, Rejection> {
     let real = cold_fkm(truth, "true", joints)?;
-    usable_joints(truth, "true", &real, limits)?;
+    let back = usable_joints(truth, "true", &real, limits)?;
+    // The margins were measured with the IKM's joints; they describe the real robot only if
+    // those are the joints that drive it (a chain on its other elbow can sit next to a
+    // singularity while the principal branch looks fine).
+    let dq = back
+        .0
+        .iter()
+        .zip(&joints.0)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    if dq > 1e-9 {
+        return Err(Rejection::OtherBranch("true", dq));
+    }
     Ok(real)
 }
 
