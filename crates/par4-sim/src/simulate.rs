@@ -286,12 +286,14 @@ pub struct RunDetail {
     pub accuracy: AccuracyResult,
 }
 
-/// Simulates, identifies and checks run `run` of `config`. The result depends only on
-/// `config` and `run`.
-pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, SimError> {
-    config.validate()?;
-    let seed = run_seed(config.seed, run);
-    let scenario = &config.scenario;
+/// The calibration of one run: its true geometry, its campaign, and the identification from
+/// the nominal, all drawn from the run's seed.
+pub(crate) fn calibrate(
+    scenario: &Scenario,
+    identify: &par4_identify::IdentifyOptions,
+    seed: u64,
+    run: usize,
+) -> Result<(Geometry, Campaign, Identification), SimError> {
     let truth = draw_true_geometry(
         &scenario.nominal,
         &scenario.true_geometry,
@@ -304,9 +306,19 @@ pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, 
         &campaign.measured,
         &[],
         &campaign.pairs,
-        &config.identify,
+        identify,
     )
     .map_err(|source| SimError::Identify { run, source })?;
+    Ok((truth, campaign, identification))
+}
+
+/// Simulates, identifies and checks run `run` of `config`. The result depends only on
+/// `config` and `run`.
+pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, SimError> {
+    config.validate()?;
+    let seed = run_seed(config.seed, run);
+    let scenario = &config.scenario;
+    let (truth, campaign, identification) = calibrate(scenario, &config.identify, seed, run)?;
     let parameter_errors = parameter_errors(&identification, &truth);
     let (max_linear_error_mm, max_angular_error_deg) = max_parameter_errors(&parameter_errors);
     let accuracy = accuracy_check(

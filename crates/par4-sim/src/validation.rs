@@ -4,7 +4,7 @@
 //! commands with the identified IKM). The real pose is always the FKM of the commanded joints
 //! under the true geometry, and every measured point carries the validation noise.
 
-use par4_identify::{RigidTransform, identify_distances, register_points};
+use par4_identify::{RigidTransform, register_points};
 use par4_model::{Geometry, Kinematics, Pose};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -15,8 +15,8 @@ use crate::sampling::{
     usable_joints,
 };
 use crate::simulate::{
-    ParameterErrorQuantiles, Progress, RunFailure, draw_true_geometry, max_parameter_errors,
-    parameter_errors, run_parallel, simulate_campaign, suspect_runs,
+    ParameterErrorQuantiles, Progress, RunFailure, max_parameter_errors, parameter_errors,
+    run_parallel, suspect_runs,
 };
 use crate::stats::{
     ErrorQuantiles, MaxRms, PERCENTILE_DEFINITION, Quantiles, max_pairwise_distance, percentile,
@@ -583,21 +583,8 @@ pub fn validate_run(
     config.validate()?;
     let seed = run_seed(config.seed, run);
     let scenario = &config.scenario;
-    let truth = draw_true_geometry(
-        &scenario.nominal,
-        &scenario.true_geometry,
-        &mut stream_rng(seed, Stream::TrueGeometry),
-    )?;
-    let campaign = simulate_campaign(scenario, &truth, seed)?;
-    let identification = identify_distances(
-        &scenario.nominal,
-        &campaign.joints,
-        &campaign.measured,
-        &[],
-        &campaign.pairs,
-        &config.identify,
-    )
-    .map_err(|source| SimError::Identify { run, source })?;
+    let (truth, campaign, identification) =
+        crate::simulate::calibrate(scenario, &config.identify, seed, run)?;
     let (max_linear_error_mm, max_angular_error_deg) =
         max_parameter_errors(&parameter_errors(&identification, &truth));
     let validation = validate_geometry(
