@@ -17,8 +17,11 @@ proptest! {
         let mut rng = common::rng(seed);
         let truth = common::random_truth(&mut rng, 3.0, 0.3);
         let c = common::campaign(&mut rng, truth, 24, 0.01);
-        // Linearise at a geometry away from the nominal, as inside an identification.
-        let at = common::random_truth(&mut rng, 2.0, 0.2);
+        // Linearise at a geometry away from the nominal, as inside an identification: the
+        // truth, whose workspace margins the campaign's poses respect (at a third geometry some
+        // pose can sit near a singularity, where the difference quotient's truncation error
+        // exceeds any fixed tolerance).
+        let at = truth;
         let selection = ParameterSelection::all();
         let pairs = if all_pairs { PairSelection::All } else { PairSelection::Consecutive }.pairs(24).unwrap();
         let start = cold_poses(&at, &c.joints, &[]).unwrap();
