@@ -148,27 +148,27 @@ proptest! {
         let model = g.kinematics();
         let dxdq = model.kinematic_jacobian(&pose, &q).unwrap();
         for k in 0..4 {
-            let fd = central(|t| {
+            let fd = richardson(|t| {
                 let mut qq = q;
                 qq.0[k] += t;
                 model.fkm(&qq, &pose).unwrap().to_array()
-            }, 1e-6);
+            }, 1e-4);
             let col: Vec<f64> = (0..4).map(|r| dxdq[(r, k)]).collect();
-            let tolerance = 1e-6 * max_abs(&col) + fkm_floor(1e-6);
+            let tolerance = 1e-6 * max_abs(&col) + 3.0 * fkm_floor(0.5e-4);
             prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dq{k}: {col:?} vs {fd:?}");
         }
         let dxdk = model.pose_sensitivity(&pose, &q).unwrap();
         let k0 = g.to_vector();
         for p in 0..PARAMETER_COUNT {
-            let step = match parameter_kind(p) { ParameterKind::Length => 1e-3, ParameterKind::Angle => 1e-6 };
-            let fd = central(|t| {
+            let step = match parameter_kind(p) { ParameterKind::Length => 1e-2, ParameterKind::Angle => 1e-4 };
+            let fd = richardson(|t| {
                 let mut k = k0;
                 k[p] += t;
                 let perturbed: Kinematics = Geometry::from_vector(&k).unwrap().kinematics();
                 perturbed.fkm(&q, &pose).unwrap().to_array()
             }, step);
             let col: Vec<f64> = (0..4).map(|r| dxdk[(r, p)]).collect();
-            let tolerance = 1e-6 * max_abs(&col) + fkm_floor(step);
+            let tolerance = 1e-6 * max_abs(&col) + 3.0 * fkm_floor(0.5 * step);
             prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dK{p}: {col:?} vs {fd:?}");
         }
     }
@@ -192,6 +192,19 @@ fn closure_rounding_floor(step: f64) -> f64 {
 /// The noise of a central difference of FKM results, each converged to 1e-10 mm.
 fn fkm_floor(step: f64) -> f64 {
     2e-10 / step
+}
+
+/// Richardson's extrapolation of central differences at `step` and `step / 2`: error O(step^4),
+/// so that the FKM-based checks are limited by the FKM's 1e-10 mm convergence (the floor,
+/// amplified about 3 times by the extrapolation) rather than by curvature near the workspace
+/// limits, where a plain central difference at 1e-3 mm was off by 5e-7.
+fn richardson<const N: usize>(f: impl Fn(f64) -> [f64; N], step: f64) -> Vec<f64> {
+    let coarse = central(&f, step);
+    let fine = central(&f, 0.5 * step);
+    fine.iter()
+        .zip(&coarse)
+        .map(|(f2, f1)| f2 + (f2 - f1) / 3.0)
+        .collect()
 }
 
 fn central<const N: usize>(f: impl Fn(f64) -> [f64; N], step: f64) -> Vec<f64> {
