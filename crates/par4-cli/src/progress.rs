@@ -21,7 +21,8 @@
 
 use std::borrow::Cow;
 use std::io::IsTerminal as _;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -65,14 +66,14 @@ pub struct Progress {
     bar: ProgressBar,
     /// The most steps reported done: callbacks from worker threads can arrive out of order,
     /// and the bar must not move backwards.
-    done: AtomicU64,
+    done: Mutex<u64>,
 }
 
 impl Progress {
     fn new(bar: ProgressBar) -> Self {
         Self {
             bar,
-            done: AtomicU64::new(0),
+            done: Mutex::new(0),
         }
     }
 
@@ -98,10 +99,15 @@ impl Progress {
 
     /// `done` of `total` steps; callable from several threads at once.
     pub fn set(&self, done: usize, total: usize) {
-        let done = done as u64;
-        let most = self.done.fetch_max(done, Ordering::Relaxed).max(done);
+        // Under the lock, so that a thread reporting fewer steps cannot overwrite the position
+        // set by one that reported more in between (an atomic max alone left that window).
+        let mut most = self
+            .done
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        *most = (*most).max(done as u64);
         self.bar.set_length(total as u64);
-        self.bar.set_position(most);
+        self.bar.set_position(*most);
     }
 
     /// Changes the label.

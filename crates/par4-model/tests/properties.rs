@@ -145,30 +145,35 @@ proptest! {
 
     #[test]
     fn kinematic_jacobian_and_pose_sensitivity_match_finite_differences((g, pose, q) in reachable_case()) {
+        // Near the parallel-singularity margin the pose is very nonlinear in q and K (a case
+        // with condition 48 had central differences off by 1e-2 at 1e-5 rad, converging to the
+        // analytic value only below 1e-6 rad): small steps, Richardson's extrapolation, and the
+        // FKM converged to 1e-12 mm so that the small steps are not drowned in its noise.
         let model = g.kinematics();
         let dxdq = model.kinematic_jacobian(&pose, &q).unwrap();
         for k in 0..4 {
+            let step = 2e-6;
             let fd = richardson(|t| {
                 let mut qq = q;
                 qq.0[k] += t;
-                model.fkm(&qq, &pose).unwrap().to_array()
-            }, 1e-4);
+                tight_fkm(&model, &qq, &pose)
+            }, step);
             let col: Vec<f64> = (0..4).map(|r| dxdq[(r, k)]).collect();
-            let tolerance = 1e-6 * max_abs(&col) + 3.0 * fkm_floor(0.5e-4);
+            let tolerance = 1e-6 * max_abs(&col) + 3.0 * tight_fkm_floor(0.5 * step);
             prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dq{k}: {col:?} vs {fd:?}");
         }
         let dxdk = model.pose_sensitivity(&pose, &q).unwrap();
         let k0 = g.to_vector();
         for p in 0..PARAMETER_COUNT {
-            let step = match parameter_kind(p) { ParameterKind::Length => 1e-2, ParameterKind::Angle => 1e-4 };
+            let step = match parameter_kind(p) { ParameterKind::Length => 1e-3, ParameterKind::Angle => 2e-6 };
             let fd = richardson(|t| {
                 let mut k = k0;
                 k[p] += t;
                 let perturbed: Kinematics = Geometry::from_vector(&k).unwrap().kinematics();
-                perturbed.fkm(&q, &pose).unwrap().to_array()
+                tight_fkm(&perturbed, &q, &pose)
             }, step);
             let col: Vec<f64> = (0..4).map(|r| dxdk[(r, p)]).collect();
-            let tolerance = 1e-6 * max_abs(&col) + 3.0 * fkm_floor(0.5 * step);
+            let tolerance = 1e-6 * max_abs(&col) + 3.0 * tight_fkm_floor(0.5 * step);
             prop_assert!(max_abs_diff(&col, &fd) <= tolerance, "dx/dK{p}: {col:?} vs {fd:?}");
         }
     }
@@ -189,15 +194,23 @@ fn closure_rounding_floor(step: f64) -> f64 {
     4.0 * f64::EPSILON * 3e5 / step
 }
 
-/// The noise of a central difference of FKM results, each converged to 1e-10 mm.
-fn fkm_floor(step: f64) -> f64 {
-    2e-10 / step
+/// The FKM converged to 1e-12 mm, for difference quotients with small steps.
+fn tight_fkm(model: &Kinematics, q: &Joints, guess: &Pose) -> [f64; 4] {
+    let options = par4_model::FkmOptions {
+        tolerance: 1e-12,
+        max_iterations: 50,
+    };
+    model.fkm_with(q, guess, &options).unwrap().0.to_array()
+}
+
+/// The noise of a central difference of [`tight_fkm`] results.
+fn tight_fkm_floor(step: f64) -> f64 {
+    2e-12 / step
 }
 
 /// Richardson's extrapolation of central differences at `step` and `step / 2`: error O(step^4),
-/// so that the FKM-based checks are limited by the FKM's 1e-10 mm convergence (the floor,
-/// amplified about 3 times by the extrapolation) rather than by curvature near the workspace
-/// limits, where a plain central difference at 1e-3 mm was off by 5e-7.
+/// so that the FKM-based checks are limited by the FKM's convergence (the floor, amplified
+/// about 3 times by the extrapolation) rather than by curvature near the workspace limits.
 fn richardson<const N: usize>(f: impl Fn(f64) -> [f64; N], step: f64) -> Vec<f64> {
     let coarse = central(&f, step);
     let fine = central(&f, 0.5 * step);
