@@ -67,6 +67,19 @@ impl Identifiability {
         self.rank == self.singular_values.len()
     }
 
+    /// A rank-deficient spectrum as the error that names its invisible combinations, unless
+    /// the caller allows rank deficiency.
+    pub fn refuse_unless(&self, allow_rank_deficient: bool) -> Result<(), crate::IdentifyError> {
+        if self.is_full_rank() || allow_rank_deficient {
+            return Ok(());
+        }
+        Err(crate::IdentifyError::RankDeficient {
+            rank: self.rank,
+            parameters: self.singular_values.len(),
+            combinations: self.describe_null_space(),
+        })
+    }
+
     /// The null space as text, one combination per line.
     pub fn describe_null_space(&self) -> String {
         self.null_space

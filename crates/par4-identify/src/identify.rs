@@ -194,13 +194,7 @@ pub fn identify_distances(
         nominal,
         options.rank_rcond,
     );
-    if !identifiability_before.is_full_rank() && !options.solver.allow_rank_deficient {
-        return Err(IdentifyError::RankDeficient {
-            rank: identifiability_before.rank,
-            parameters: n,
-            combinations: identifiability_before.describe_null_space(),
-        });
-    }
+    identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
     let before = Before {
         nominal: *nominal,
         model_distances: problem_distances(&residuals_before, problem.measured()),

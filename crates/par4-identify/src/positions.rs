@@ -220,13 +220,7 @@ pub fn identify_positions(
         .map_err(|_| IdentifyError::Invalid("a pose of the nominal geometry is singular".into()))?;
     let identifiability_before =
         analyse_identifiability(jacobian.as_ref(), &columns, nominal, options.rank_rcond);
-    if !identifiability_before.is_full_rank() && !options.solver.allow_rank_deficient {
-        return Err(IdentifyError::RankDeficient {
-            rank: identifiability_before.rank,
-            parameters: n,
-            combinations: identifiability_before.describe_null_space(),
-        });
-    }
+    identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
     let solver_options = LmOptions {
         rank_rcond: options.rank_rcond,
         ..options.solver
