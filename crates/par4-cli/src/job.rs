@@ -295,7 +295,8 @@ fn backticked<'a>(items: impl IntoIterator<Item = &'a str>) -> String {
 //                  columns = { name = "name", q0, q1, q2, q3 } }       # joint log header
 // pairs = "consecutive" | "all"            # or pairs_file = "pairs.csv", not both
 // parameters = ["arm0", ...]               # default: the paper's 22
-// mode = "distances" | "positions"
+// mode = "distances" | "positions" | "ikm"
+// start = "inverse" | "nominal"            # mode "distances" only; default "inverse"
 // allow_rank_deficient = false
 // output = "folder"                        # default: next to the job, named after it
 // [solver]
@@ -313,11 +314,19 @@ struct RawIdentifyJob {
     pairs_file: Option<Spanned<String>>,
     parameters: Option<Spanned<Vec<Spanned<String>>>>,
     mode: Option<ResidualMode>,
+    start: Option<Spanned<RawStart>>,
     #[serde(default)]
     allow_rank_deficient: bool,
     #[serde(default)]
     solver: RawSolver,
     output: Option<Spanned<String>>,
+}
+
+#[derive(Deserialize, Clone, Copy)]
+#[serde(rename_all = "lowercase")]
+enum RawStart {
+    Inverse,
+    Nominal,
 }
 
 #[derive(Deserialize, Clone, Copy)]
@@ -447,6 +456,8 @@ pub struct IdentifyJob {
     pub parameters: Vec<usize>,
     /// What the residuals are (`mode`).
     pub mode: ResidualMode,
+    /// Where the distance solve starts (`start`, mode "distances" only).
+    pub start: identify::Start,
     /// Whether to go on with a rank-deficient selection instead of refusing it.
     pub allow_rank_deficient: bool,
     /// Stopping rules of the least-squares solver (`[solver]`).
@@ -486,6 +497,9 @@ pub enum ResidualMode {
     Distances,
     /// Measured positions, with the tracker frame registered.
     Positions,
+    /// Joint errors of the closed-form IKM at the measured points, with the tracker frame and
+    /// each point's plate rotation as unknowns (the inverse formulation).
+    Ikm,
 }
 
 /// Stopping rules of the Levenberg-Marquardt solver (MINPACK meanings).
@@ -824,13 +838,28 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             Some(path) => source.resolve(path, "output")?,
             None => source.dir.join(&source.stem),
         };
+        let mode = raw.mode.unwrap_or_default();
+        let start = match (&raw.start, mode) {
+            (None, _) => identify::Start::default(),
+            (Some(start), ResidualMode::Distances) => match start.get_ref() {
+                RawStart::Inverse => identify::Start::Inverse,
+                RawStart::Nominal => identify::Start::Nominal,
+            },
+            (Some(start), _) => {
+                return Err(source.at(
+                    start.span(),
+                    "`start` applies to mode \"distances\" only".to_owned(),
+                ));
+            }
+        };
         Ok(Self {
             nominal_path,
             nominal,
             measurements,
             pairs,
             parameters,
-            mode: raw.mode.unwrap_or_default(),
+            mode,
+            start,
             allow_rank_deficient: raw.allow_rank_deficient,
             solver,
             output,
@@ -1250,17 +1279,23 @@ impl IdentifyJob {
         let mode = match self.mode {
             ResidualMode::Distances => "distances",
             ResidualMode::Positions => "positions",
+            ResidualMode::Ikm => "ikm",
         };
         let rank = if self.allow_rank_deficient {
             ", rank deficiency allowed"
         } else {
             ""
         };
+        let start = match (self.mode, self.start) {
+            (ResidualMode::Distances, identify::Start::Inverse) => ", start inverse (two stages)",
+            (ResidualMode::Distances, identify::Start::Nominal) => ", start nominal",
+            _ => "",
+        };
         let s = &self.solver;
         tracing::info!("parameters: {}", self.parameter_names().join(", "));
         format!(
             "kind identify, nominal {}, measurements {}, {} parameters, mode {mode}, \
-             pairs {pairs}{rank}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \
+             pairs {pairs}{start}{rank}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \
              output {}",
             self.nominal_path.display(),
             self.measurements.describe(),

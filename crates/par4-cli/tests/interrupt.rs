@@ -29,9 +29,11 @@ const MIN_RUN: Duration = Duration::from_secs(1);
 /// figure marker) are written.
 const KILL_AT: [f64; 3] = [0.15, 0.45, 0.75];
 
-/// More rows than this (n (n - 1) / 2 pairs, with a figure marker each) would cost the shared
-/// machine gigabytes; a run still shorter than [`MIN_RUN`] then fails the test instead.
-const MAX_ROWS: usize = 1400;
+/// More rows than this would cost the shared machine too much: the streamed normal equations
+/// keep the solver's memory O(rows), but the result still holds every pair's distances
+/// (4.5 million pairs, about 200 MB, at 3000 rows). A run still shorter than [`MIN_RUN`] then
+/// fails the test instead.
+const MAX_ROWS: usize = 3000;
 
 /// Campaign A's rows repeated `rows` times over, each copy with its joints moved by a few
 /// 1e-5 deg so that no two rows coincide (which would give zero distances).

@@ -265,3 +265,69 @@ fn a_tracker_export_joined_to_a_joint_log_identifies_like_the_plain_csv() {
         assert!((a - b).abs() < 1e-7, "{a} vs {b}");
     }
 }
+
+/// `mode = "ikm"` runs the inverse formulation and reports the tracker frame and the joint
+/// residuals; the default distance mode reports its inverse first stage; `start` outside mode
+/// "distances" is refused with its line.
+#[test]
+fn ikm_mode_and_two_stage_start_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    copy_job(dir.path(), &["par4_nominal.toml"]);
+    fs::copy(
+        fixtures("campaign_a").join("points.csv"),
+        dir.path().join("points.csv"),
+    )
+    .unwrap();
+    let head =
+        "kind = \"identify\"\nnominal = \"par4_nominal.toml\"\nmeasurements = \"points.csv\"\n";
+    fs::write(
+        dir.path().join("ikm.toml"),
+        format!("{head}mode = \"ikm\"\n"),
+    )
+    .unwrap();
+    fs::write(dir.path().join("two.toml"), head).unwrap();
+    fs::write(
+        dir.path().join("bad.toml"),
+        format!("{head}mode = \"positions\"\nstart = \"nominal\"\n"),
+    )
+    .unwrap();
+    let run = par4_in(dir.path(), &["-q", "run", "ikm.toml"]);
+    assert_eq!(run.code, Some(0), "{}", run.stderr);
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.path().join("ikm/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["mode"], "ikm");
+    assert_eq!(summary["converged"], true);
+    assert!(
+        summary["tracker_to_robot"]["origin_mm"].is_array(),
+        "{summary}"
+    );
+    let after = summary["joint_residuals_after"]["rms_mm"].as_f64().unwrap();
+    let before = summary["joint_residuals_before"]["rms_mm"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        after < 0.1 * before,
+        "joint residuals {before} -> {after} mm"
+    );
+    assert_eq!(summary["excluded_rows"].as_array().map(Vec::len), Some(0));
+
+    let run = par4_in(dir.path(), &["-q", "run", "two.toml"]);
+    assert_eq!(run.code, Some(0), "{}", run.stderr);
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.path().join("two/summary.json")).unwrap())
+            .unwrap();
+    assert!(summary["inverse_stage"]["not_used"].is_null(), "{summary}");
+    assert!(summary["inverse_stage"]["iterations"].as_u64().unwrap() > 0);
+
+    let run = par4_in(dir.path(), &["check", "bad.toml"]);
+    assert_eq!(run.code, Some(1), "{}", run.stderr);
+    assert!(
+        run.stderr.contains(":5:")
+            && run
+                .stderr
+                .contains("`start` applies to mode \"distances\" only"),
+        "{}",
+        run.stderr
+    );
+}

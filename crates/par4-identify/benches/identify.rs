@@ -1,12 +1,14 @@
 //! Full identifications of campaign_a from the nominal geometry, including the start-up cold
-//! FKM of every point: 120 points, the paper's 22 parameters.
+//! FKM of every point: 120 points, the paper's 22 parameters. These are the nested distance
+//! solve from the nominal (`Start::Nominal`), as in the paper; the two-stage default pipeline
+//! is benchmarked in `benches/inverse.rs`.
 
 use std::hint::black_box;
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use par4_identify::{
-    CsvFormat, IdentifyOptions, PairSelection, identify_distances, read_measurements,
+    CsvFormat, IdentifyOptions, PairSelection, Start, identify_distances, read_measurements,
 };
 use par4_model::Geometry;
 
@@ -19,7 +21,10 @@ fn identify(c: &mut Criterion) {
     )
     .expect("campaign_a");
     let (joints, points) = (data.joints(), data.points());
-    let options = IdentifyOptions::default();
+    let options = IdentifyOptions {
+        start: Start::Nominal,
+        ..IdentifyOptions::default()
+    };
     let mut group = c.benchmark_group("identify");
     group.sample_size(20);
     for (name, selection) in [

@@ -1,4 +1,4 @@
-//! Convergence rate of the distance identification from the nominal, over seeded random
+//! Convergence rate of the distance identification (two-stage by default), over seeded random
 //! campaigns (seeds in sequence): `cargo run --release -p par4-identify --example convergence -- 8 1 50`
 //! for true geometries within +-8 mm / +-1 deg, 50 campaigns; an optional fourth argument
 //! sets the tracker noise sigma per coordinate (mm, default 0.015 / sqrt(3)).
@@ -12,7 +12,7 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use par4_identify::{IdentifyOptions, PairSelection, identify_distances};
+use par4_identify::{IdentifyOptions, PairSelection, Start, identify_distances};
 use par4_model::{Geometry, ParameterKind, parameter_kind};
 
 fn main() {
@@ -26,11 +26,19 @@ fn main() {
         args.get(2).copied().unwrap_or(50.0) as u64,
     );
     let sigma = args.get(3).copied().unwrap_or(0.015 / 3f64.sqrt());
-    let options = IdentifyOptions::default();
+    // `PAR4_START=nominal` gives the paper's nested solve from the nominal, for comparison.
+    let start = match std::env::var("PAR4_START").as_deref() {
+        Ok("nominal") => Start::Nominal,
+        _ => Start::Inverse,
+    };
+    let options = IdentifyOptions {
+        start,
+        ..IdentifyOptions::default()
+    };
     let pairs = PairSelection::Consecutive.pairs(120).expect("pairs");
     let (mut converged, mut wrong_minimum, mut failed) = (0, 0, 0);
     let (mut worst_mm, mut worst_deg) = (0.0_f64, 0.0_f64);
-    let start = std::time::Instant::now();
+    let clock = std::time::Instant::now();
     for seed in 0..runs {
         let mut rng = common::rng(50_000 + seed);
         let truth = common::random_truth(&mut rng, mm, deg);
@@ -59,8 +67,8 @@ fn main() {
                 } else {
                     wrong_minimum += 1;
                     println!(
-                        "seed {seed}: {:?}, {} iterations, after rms {:.4} mm",
-                        r.report.termination, r.report.iterations, r.after.rms_mm
+                        "seed {seed}: {:?}, {} iterations, after rms {:.4} mm, inverse stage {:?}",
+                        r.report.termination, r.report.iterations, r.after.rms_mm, r.inverse_stage
                     );
                 }
             }
@@ -71,7 +79,7 @@ fn main() {
         }
     }
     println!(
-        "+-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
-        start.elapsed().as_secs_f64()
+        "start {start:?}, +-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
+        clock.elapsed().as_secs_f64()
     );
 }

@@ -226,6 +226,93 @@ pub fn analyse_solution(
     )
 }
 
+/// [`analyse_identifiability`] from the normal equations `J^T J` of an m-row Jacobian, for
+/// problems that never form J (see [`crate::levenberg_marquardt_normal_equations`]).
+///
+/// The spectrum is that of `D^-1 J^T J D^-1` with D = sqrt(diag(J^T J)) = the column norms, as
+/// from J. When its smallest eigenvalue is resolved (the test of the dense Gram route) the
+/// result is the dense one up to rounding; otherwise, where the dense analysis would take a QR
+/// of J, eigenvalues at or below 100 times the rounding level are reported as zero singular
+/// values (null directions), so the rank is decided at about `5.6e-6 s_max` for m = 2e6 rather
+/// than at `rcond s_max`, and the null vectors are known only to about that relative accuracy.
+pub fn analyse_identifiability_normal(
+    jtj: MatRef<'_, f64>,
+    residual_count: usize,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> Identifiability {
+    identifiability_from(
+        normal_svd(jtj, residual_count).as_ref(),
+        jtj.ncols(),
+        columns,
+        geometry,
+        rcond,
+    )
+}
+
+/// [`analyse_solution`] from the normal equations `J^T J` of an m-row Jacobian and the residual
+/// sum of squares (see [`analyse_identifiability_normal`] for the accuracy).
+pub fn analyse_solution_normal(
+    jtj: MatRef<'_, f64>,
+    residual_count: usize,
+    sum_of_squares: f64,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> (Identifiability, Uncertainty) {
+    let n = jtj.ncols();
+    let svd = normal_svd(jtj, residual_count);
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_from_rss(
+            svd.as_ref(),
+            n,
+            sum_of_squares,
+            residual_count.saturating_sub(n),
+            rcond,
+        ),
+    )
+}
+
+fn normal_svd(jtj: MatRef<'_, f64>, m: usize) -> Option<ScaledSvd> {
+    let n = jtj.ncols();
+    if n == 0 || jtj.nrows() != n {
+        return None;
+    }
+    let scales: Vec<f64> = (0..n)
+        .map(|c| {
+            let norm = jtj[(c, c)].max(0.0).sqrt();
+            if norm > 0.0 { norm } else { 1.0 }
+        })
+        .collect();
+    let gram = Mat::from_fn(n, n, |i, j| jtj[(i, j)] / (scales[i] * scales[j]));
+    let evd = gram.self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let lambda: Vec<f64> = (0..n).map(|i| evd.S()[i]).collect();
+    if lambda.iter().any(|l| !l.is_finite()) {
+        return None;
+    }
+    let (lambda_min, lambda_max) = (lambda[0], lambda[n - 1]);
+    let rounding = crate::solver::gram_rounding(m, n, lambda_max);
+    let zero_floor = if lambda_min > crate::solver::GRAM_TRUST * rounding {
+        0.0
+    } else {
+        crate::solver::GRAM_FLOOR * rounding
+    };
+    let singular_values: Vec<f64> = lambda
+        .iter()
+        .rev()
+        .map(|&l| if l > zero_floor { l.sqrt() } else { 0.0 })
+        .collect();
+    let u = evd.U();
+    let v = Mat::from_fn(n, n, |r, c| u[(r, n - 1 - c)]);
+    Some(ScaledSvd {
+        scales,
+        singular_values,
+        v,
+    })
+}
+
 fn identifiability_from(
     svd: Option<&ScaledSvd>,
     n: usize,
@@ -285,8 +372,36 @@ fn uncertainty_from(
     residuals: &[f64],
     rcond: f64,
 ) -> Uncertainty {
-    let degrees_of_freedom = m.saturating_sub(n);
     let rss: f64 = residuals.iter().map(|r| r * r).sum();
+    uncertainty_from_rss(svd, n, rss, m.saturating_sub(n), rcond)
+}
+
+/// Identifiability and uncertainty from a square factor F with F^T F the information matrix
+/// of the unknowns (e.g. after eliminating nuisance unknowns), the residual sum of squares and
+/// the degrees of freedom, which the factor's shape cannot tell.
+pub(crate) fn analyse_factor(
+    factor: MatRef<'_, f64>,
+    rss: f64,
+    degrees_of_freedom: usize,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> (Identifiability, Uncertainty) {
+    let svd = scaled_svd(factor);
+    let n = factor.ncols();
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_from_rss(svd.as_ref(), n, rss, degrees_of_freedom, rcond),
+    )
+}
+
+fn uncertainty_from_rss(
+    svd: Option<&ScaledSvd>,
+    n: usize,
+    rss: f64,
+    degrees_of_freedom: usize,
+    rcond: f64,
+) -> Uncertainty {
     let sigma = (degrees_of_freedom > 0).then(|| (rss / degrees_of_freedom as f64).sqrt());
     let nan = || Uncertainty {
         sigma,

@@ -10,6 +10,7 @@ use crate::identifiability::{
 };
 use crate::positions::identify_positions;
 use crate::solver::{LeastSquaresProblem, LmOptions, LmReport, levenberg_marquardt};
+use crate::streamed::StreamedDistanceProblem;
 use crate::{IdentifyError, ParameterSelection};
 
 /// Options of an identification.
@@ -22,6 +23,71 @@ pub struct IdentifyOptions {
     pub solver: LmOptions,
     /// Relative singular-value threshold for the rank of the scaled Jacobian.
     pub rank_rcond: f64,
+    /// Dense Jacobian or streamed normal equations for the distance problem (default
+    /// [`DistanceSolver::Auto`]).
+    pub distance_solver: DistanceSolver,
+    /// Where the distance solve starts (default: from the inverse formulation's estimate).
+    pub start: Start,
+}
+
+/// The starting point of the distance-based identification.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Start {
+    /// Two stages: the inverse (IKM-residual) formulation from the nominal, whose residuals are
+    /// closed form and have no assembly mode to lose, then the distance solve from its
+    /// estimate. Falls back to the nominal when the first stage fails.
+    #[default]
+    Inverse,
+    /// The nested distance solve straight from the nominal, as in the paper.
+    Nominal,
+}
+
+/// What the first (inverse) stage of a two-stage identification did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InverseStage {
+    /// Why the stage stopped.
+    pub termination: crate::solver::Termination,
+    /// Its iterations.
+    pub iterations: usize,
+    /// Arm-weighted joint residuals before and after (mm).
+    pub before: ResidualStats,
+    /// The same after.
+    pub after: ResidualStats,
+    /// Rows the stage could not use, with the reason.
+    pub excluded: Vec<crate::ExcludedRow>,
+    /// None when its estimate started the distance solve; otherwise why it did not (the
+    /// distance solve then started from the nominal).
+    pub not_used: Option<String>,
+}
+
+/// How [`identify_distances`] evaluates its linearisations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum DistanceSolver {
+    /// [`DistanceSolver::Streamed`] when the dense Jacobian would have more than
+    /// [`STREAMED_JACOBIAN_ENTRIES`] entries, else [`DistanceSolver::Dense`].
+    #[default]
+    Auto,
+    /// The pairs x parameters Jacobian, compressed by QR or through its Gram matrix.
+    Dense,
+    /// `J^T J` and `J^T r` accumulated pair by pair on the current rayon pool, never storing
+    /// J: O(points + parameters^2) memory in the solver (see `docs/identification.md`).
+    Streamed,
+}
+
+/// Dense Jacobians above this many entries (32 MiB; the dense path keeps two of them plus a QR
+/// copy when the Gram spectrum is rejected) are replaced by streamed normal equations under
+/// [`DistanceSolver::Auto`]: all pairs of about 620 points for the paper's 22 parameters.
+/// Below it the dense path is as fast and resolves rank decisions more finely.
+pub const STREAMED_JACOBIAN_ENTRIES: usize = 1 << 22;
+
+impl DistanceSolver {
+    fn streams(self, pairs: usize, parameters: usize) -> bool {
+        match self {
+            Self::Auto => pairs.saturating_mul(parameters) > STREAMED_JACOBIAN_ENTRIES,
+            Self::Dense => false,
+            Self::Streamed => true,
+        }
+    }
 }
 
 impl Default for IdentifyOptions {
@@ -33,6 +99,8 @@ impl Default for IdentifyOptions {
                 ..LmOptions::default()
             },
             rank_rcond: DEFAULT_RANK_RCOND,
+            distance_solver: DistanceSolver::Auto,
+            start: Start::default(),
         }
     }
 }
@@ -102,6 +170,8 @@ pub struct Identification {
     /// Set when the solve from the nominal looked wrong and a restart from the position-based
     /// solution was tried.
     pub restart: Option<Restart>,
+    /// The first stage of a two-stage identification ([`Start::Inverse`]).
+    pub inverse_stage: Option<InverseStage>,
 }
 
 impl Identification {
@@ -174,35 +244,77 @@ pub fn identify_distances(
     let n = selection.len();
     validate_inputs(joints, points, pairs, 1, n)?;
     let start = cold_poses(nominal, joints, ids)?;
-    let mut problem = DistanceProblem::new(nominal, selection, joints, start, pairs, points);
     let x0 = selection.extract(nominal);
-    let m = pairs.len();
-
-    let mut residuals_before = vec![0.0; m];
-    problem.residuals(&x0, &mut residuals_before).map_err(|_| {
-        IdentifyError::Invalid(
-            "the nominal geometry cannot be evaluated at the measured joints".into(),
-        )
-    })?;
-    let mut jacobian = Mat::<f64>::zeros(m, n);
-    problem
-        .jacobian(&x0, jacobian.as_mut())
-        .map_err(|_| IdentifyError::Invalid("a pose of the nominal geometry is singular".into()))?;
-    let identifiability_before = analyse_identifiability(
-        jacobian.as_ref(),
-        &selection.columns(),
-        nominal,
-        options.rank_rcond,
-    );
-    identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
-    let before = Before {
-        nominal: *nominal,
-        model_distances: problem_distances(&residuals_before, problem.measured()),
-        stats: ResidualStats::of(&residuals_before),
-        identifiability: identifiability_before,
+    let streamed = options.distance_solver.streams(pairs.len(), n);
+    let mut jacobian = Mat::<f64>::zeros(0, 0);
+    // The two-stage start (run after the checks at the nominal, which may refuse the job).
+    let mut inverse_stage = None;
+    let mut first_stage = || match options.start {
+        Start::Nominal => None,
+        Start::Inverse => {
+            let (start, stage) = inverse_start(nominal, joints, points, ids, options);
+            inverse_stage = Some(stage);
+            start
+        }
     };
+    let (before, first) = if streamed {
+        let mut problem =
+            StreamedDistanceProblem::new(nominal, selection, joints, start, pairs, points);
+        let before = crate::streamed::before(&mut problem, &x0, nominal, options)?;
+        let first = match first_stage() {
+            Some((geometry, poses)) => {
+                let problem = StreamedDistanceProblem::new(
+                    &geometry, selection, joints, poses, pairs, points,
+                );
+                let x1 = selection.extract(&geometry);
+                crate::streamed::solve_and_finish(problem, &x1, &before, pairs, options)
+            }
+            None => crate::streamed::solve_and_finish(problem, &x0, &before, pairs, options),
+        };
+        (before, first)
+    } else {
+        let mut problem = DistanceProblem::new(nominal, selection, joints, start, pairs, points);
+        let m = pairs.len();
 
-    let first = solve_and_finish(problem, &x0, &before, options, &mut jacobian);
+        let mut residuals_before = vec![0.0; m];
+        problem.residuals(&x0, &mut residuals_before).map_err(|_| {
+            IdentifyError::Invalid(
+                "the nominal geometry cannot be evaluated at the measured joints".into(),
+            )
+        })?;
+        jacobian = Mat::<f64>::zeros(m, n);
+        problem.jacobian(&x0, jacobian.as_mut()).map_err(|_| {
+            IdentifyError::Invalid("a pose of the nominal geometry is singular".into())
+        })?;
+        let identifiability_before = analyse_identifiability(
+            jacobian.as_ref(),
+            &selection.columns(),
+            nominal,
+            options.rank_rcond,
+        );
+        identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
+        let before = Before {
+            nominal: *nominal,
+            model_distances: problem_distances(&residuals_before, problem.measured()),
+            stats: ResidualStats::of(&residuals_before),
+            identifiability: identifiability_before,
+        };
+
+        let first = match first_stage() {
+            Some((geometry, poses)) => {
+                let problem =
+                    DistanceProblem::new(&geometry, selection, joints, poses, pairs, points);
+                let x1 = selection.extract(&geometry);
+                solve_and_finish(problem, &x1, &before, options, &mut jacobian)
+            }
+            None => solve_and_finish(problem, &x0, &before, options, &mut jacobian),
+        };
+        (before, first)
+    };
+    let first = first.map(|mut result| {
+        result.inverse_stage = inverse_stage.clone();
+        result
+    });
     // The distances of a few pairs can be fitted by a geometry that puts the points in the
     // wrong places. The measured points themselves tell: registered onto the model's points
     // they must fit about as well as the distances do. When they do not (or the first solve
@@ -219,26 +331,36 @@ pub fn identify_distances(
         return first;
     };
     let start_geometry = positions.identification.geometry;
-    let problem = DistanceProblem::new(
-        &start_geometry,
-        selection,
-        joints,
-        positions.identification.poses.clone(),
-        pairs,
-        points,
-    );
-    let restarted = solve_and_finish(
-        problem,
-        &selection.extract(&start_geometry),
-        &before,
-        options,
-        &mut jacobian,
-    );
+    let restart_x0 = selection.extract(&start_geometry);
+    let start_poses = positions.identification.poses.clone();
+    drop(positions);
+    let restarted = if streamed {
+        let problem = StreamedDistanceProblem::new(
+            &start_geometry,
+            selection,
+            joints,
+            start_poses,
+            pairs,
+            points,
+        );
+        crate::streamed::solve_and_finish(problem, &restart_x0, &before, pairs, options)
+    } else {
+        let problem = DistanceProblem::new(
+            &start_geometry,
+            selection,
+            joints,
+            start_poses,
+            pairs,
+            points,
+        );
+        solve_and_finish(problem, &restart_x0, &before, options, &mut jacobian)
+    };
     let first_ss = first
         .as_ref()
         .map_or(f64::INFINITY, Identification::sum_of_squares);
     match restarted {
         Ok(mut second) if second.sum_of_squares() < first_ss => {
+            second.inverse_stage = inverse_stage;
             second.restart = Some(Restart {
                 reason,
                 first_sum_of_squares: first_ss,
@@ -257,12 +379,88 @@ pub fn identify_distances(
     }
 }
 
+/// The inverse formulation from the nominal, and the poses of its estimate assembled by the
+/// FKM under the estimated geometry (each started from the registered tracker point and theta
+/// of its row, so it lands in the assembly mode the measurement saw).
+fn inverse_start(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    options: &IdentifyOptions,
+) -> (Option<(Geometry, Vec<Pose>)>, InverseStage) {
+    let inverse = match crate::identify_inverse(
+        nominal,
+        joints,
+        points,
+        ids,
+        options,
+        crate::LinearSolver::Schur,
+    ) {
+        Ok(inverse) => inverse,
+        Err(e) => {
+            return (
+                None,
+                InverseStage {
+                    termination: crate::solver::Termination::InitialEvaluationFailed,
+                    iterations: 0,
+                    before: ResidualStats::of(&[]),
+                    after: ResidualStats::of(&[]),
+                    excluded: Vec::new(),
+                    not_used: Some(format!("the inverse stage failed: {e}")),
+                },
+            );
+        }
+    };
+    let mut stage = InverseStage {
+        termination: inverse.report.termination,
+        iterations: inverse.report.iterations,
+        before: inverse.before,
+        after: inverse.after,
+        excluded: inverse.excluded.clone(),
+        not_used: None,
+    };
+    if !inverse.report.termination.converged() {
+        stage.not_used = Some(format!(
+            "the inverse stage did not converge ({})",
+            inverse.report.termination.describe()
+        ));
+        return (None, stage);
+    }
+    let model = inverse.geometry.kinematics();
+    let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
+    for (j, &k) in inverse.used_rows.iter().enumerate() {
+        guesses[k] = Some(inverse.poses[j]);
+    }
+    let mut poses = Vec::with_capacity(joints.len());
+    for (k, q) in joints.iter().enumerate() {
+        let found = match guesses[k] {
+            Some(guess) => model.fkm(q, &guess),
+            None => model.fkm_cold(q),
+        };
+        match found {
+            Ok(pose) => poses.push(pose),
+            Err(e) => {
+                stage.not_used = Some(format!(
+                    "row {k}{} cannot be assembled by the inverse stage's geometry: {e}",
+                    ids.get(k)
+                        .cloned()
+                        .flatten()
+                        .map_or(String::new(), |id| format!(" ({id})"))
+                ));
+                return (None, stage);
+            }
+        }
+    }
+    (Some((inverse.geometry, poses)), stage)
+}
+
 /// What the solve needs to know of the start.
-struct Before {
-    nominal: Geometry,
-    model_distances: Vec<f64>,
-    stats: ResidualStats,
-    identifiability: Identifiability,
+pub(crate) struct Before {
+    pub(crate) nominal: Geometry,
+    pub(crate) model_distances: Vec<f64>,
+    pub(crate) stats: ResidualStats,
+    pub(crate) identifiability: Identifiability,
 }
 
 /// Why and how an identification was restarted from the position-based solution.
@@ -348,9 +546,95 @@ fn solve_and_finish(
         report: result.report,
         poses: problem.poses().to_vec(),
         restart: None,
+        inverse_stage: None,
     })
 }
 
 fn problem_distances(residuals: &[f64], measured: &[f64]) -> Vec<f64> {
     residuals.iter().zip(measured).map(|(r, d)| r + d).collect()
+}
+
+/// The outcome of [`identify_ikm`]: the inverse formulation, and its geometry judged on the
+/// campaign's distances like the other formulations.
+#[derive(Debug, Clone)]
+pub struct IkmIdentification {
+    /// The geometry with distance statistics over `pairs` (before: nominal, after: the
+    /// identified geometry, both by FKM of the measured joints). Its identifiability,
+    /// uncertainty and report are those of the inverse formulation: the selected parameters
+    /// then the 6 frame parameters.
+    pub identification: Identification,
+    /// The inverse formulation itself: frame, thetas, joint residuals, excluded rows.
+    pub inverse: crate::InverseIdentification,
+}
+
+/// Identifies the selected parameters by the inverse (IKM-residual) formulation alone
+/// ([`crate::identify_inverse`] with the Schur complement), with distance statistics over
+/// `pairs` for comparison with the distance formulation.
+pub fn identify_ikm(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<IkmIdentification, IdentifyError> {
+    validate_inputs(joints, points, pairs, 0, 0)?;
+    let inverse = crate::identify_inverse(
+        nominal,
+        joints,
+        points,
+        ids,
+        options,
+        crate::LinearSolver::Schur,
+    )?;
+    let before_poses = cold_poses(nominal, joints, ids)?;
+    let model = inverse.geometry.kinematics();
+    let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
+    for (j, &k) in inverse.used_rows.iter().enumerate() {
+        guesses[k] = Some(inverse.poses[j]);
+    }
+    let poses = joints
+        .iter()
+        .enumerate()
+        .map(|(k, q)| {
+            guesses[k]
+                .map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess))
+                .map_err(|source| IdentifyError::Model {
+                    index: k,
+                    id: ids.get(k).cloned().flatten(),
+                    source,
+                })
+        })
+        .collect::<Result<Vec<Pose>, _>>()?;
+    let measured = crate::measured_distances(points, pairs);
+    let model_distances = |poses: &[Pose]| -> Vec<f64> {
+        pairs
+            .iter()
+            .map(|&(a, b)| crate::distances::distance(poses[a].position(), poses[b].position()))
+            .collect()
+    };
+    let (before, after) = (model_distances(&before_poses), model_distances(&poses));
+    let diff = |d: &[f64]| -> Vec<f64> { d.iter().zip(&measured).map(|(a, b)| a - b).collect() };
+    let identification = Identification {
+        nominal: *nominal,
+        geometry: inverse.geometry,
+        selection: options.selection.clone(),
+        pairs: pairs.to_vec(),
+        before: ResidualStats::of(&diff(&before)),
+        after: ResidualStats::of(&diff(&after)),
+        measured_distances: measured,
+        model_distances_before: before,
+        model_distances_after: after,
+        identifiability_before: inverse.identifiability_before.clone(),
+        identifiability_after: inverse.identifiability_after.clone(),
+        uncertainty: inverse.uncertainty.clone(),
+        report: inverse.report.clone(),
+        poses,
+        restart: None,
+        inverse_stage: None,
+    };
+    Ok(IkmIdentification {
+        identification,
+        inverse,
+    })
 }

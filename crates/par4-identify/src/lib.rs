@@ -60,7 +60,9 @@ pub use error::IdentifyError;
 mod solver;
 pub use solver::{
     EvaluationFailed, FactorizationCounts, LeastSquaresProblem, LmOptions, LmReport, LmResult,
-    LmWorkspace, Termination, levenberg_marquardt, levenberg_marquardt_with_workspace,
+    LmWorkspace, NormalEquationsProblem, NormalEquationsResult, NormalEquationsWorkspace,
+    Termination, levenberg_marquardt, levenberg_marquardt_normal_equations,
+    levenberg_marquardt_with_workspace,
 };
 
 mod measurements;
@@ -79,15 +81,23 @@ pub use registration::{Registration, RigidTransform, register_points};
 mod distances;
 mod identifiability;
 mod identify;
+mod inverse;
 mod positions;
 mod selection;
+mod streamed;
 mod tracking;
 
 pub use distances::{DistanceProblem, cold_poses, measured_distances};
 pub use identifiability::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
-    analyse_identifiability, analyse_solution, estimate_uncertainty,
+    analyse_identifiability, analyse_identifiability_normal, analyse_solution,
+    analyse_solution_normal, estimate_uncertainty,
 };
-pub use identify::{Identification, IdentifyOptions, ResidualStats, Restart, identify_distances};
+pub use identify::{
+    DistanceSolver, Identification, IdentifyOptions, IkmIdentification, InverseStage,
+    ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start, identify_distances, identify_ikm,
+};
+pub use inverse::{ExcludedRow, InverseIdentification, LinearSolver, identify_inverse};
 pub use positions::{FRAME_PARAMETER_NAMES, PositionIdentification, identify_positions};
 pub use selection::ParameterSelection;
+pub use streamed::StreamedDistanceProblem;

@@ -41,7 +41,7 @@ fn rot(axis: usize, a: f64) -> (Matrix3<f64>, Matrix3<f64>) {
 }
 
 /// R = Rz(phi) Ry(gamma) Rx(psi) and its three partial derivatives.
-fn frame_rotation(phi: f64, gamma: f64, psi: f64) -> [Matrix3<f64>; 4] {
+pub(crate) fn frame_rotation(phi: f64, gamma: f64, psi: f64) -> [Matrix3<f64>; 4] {
     let (rz, drz) = rot(2, phi);
     let (ry, dry) = rot(1, gamma);
     let (rx, drx) = rot(0, psi);
@@ -271,6 +271,7 @@ pub fn identify_positions(
         report: result.report,
         poses,
         restart: None,
+        inverse_stage: None,
     };
     Ok(PositionIdentification {
         identification,

@@ -37,7 +37,9 @@ mod lmpar;
 use faer::{Mat, MatRef};
 use std::fmt;
 
-use factor::{Compressor, Route, Spectrum};
+use factor::{Compressor, DecompositionFailed, NormalCompressor, Route, Spectrum};
+
+pub(crate) use factor::{GRAM_FLOOR, GRAM_TRUST, gram_rounding};
 
 /// Returned by a problem when it cannot be evaluated at x (e.g. a forward kinematics failure).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -254,7 +256,8 @@ pub struct FactorizationCounts {
     /// Jacobians compressed through `J^T J` (`m > 8 n`).
     pub gram: usize,
     /// Jacobians with `m > 8 n` whose Gram spectrum was too ill-conditioned to be trusted and
-    /// that were compressed by QR instead.
+    /// that were compressed by QR instead (for normal equations, where there is no Jacobian:
+    /// whose unresolved eigenvalues were truncated).
     pub gram_rejected: usize,
 }
 
@@ -263,20 +266,44 @@ pub struct FactorizationCounts {
 #[derive(Debug)]
 pub struct LmWorkspace {
     m: usize,
-    n: usize,
-    x: Vec<f64>,
-    x_trial: Vec<f64>,
+    core: Core,
     residuals: Vec<f64>,
     residuals_trial: Vec<f64>,
     jacobian: Mat<f64>,
+    compressor: Compressor,
+}
+
+/// The buffers of the trust-region iteration itself, shared by the dense and the
+/// normal-equations entry points: everything of size n.
+#[derive(Debug)]
+struct Core {
+    n: usize,
+    x: Vec<f64>,
+    x_trial: Vec<f64>,
     column_norms: Vec<f64>,
     diag: Vec<f64>,
     gradient: Vec<f64>,
     step: Vec<f64>,
     spectral_step: Vec<f64>,
     spectrum: Spectrum,
-    compressor: Compressor,
     counts: FactorizationCounts,
+}
+
+impl Core {
+    fn new(n: usize) -> Self {
+        Self {
+            n,
+            x: vec![0.0; n],
+            x_trial: vec![0.0; n],
+            column_norms: vec![0.0; n],
+            diag: vec![0.0; n],
+            gradient: vec![0.0; n],
+            step: vec![0.0; n],
+            spectral_step: vec![0.0; n],
+            spectrum: Spectrum::new(n),
+            counts: FactorizationCounts::default(),
+        }
+    }
 }
 
 impl LmWorkspace {
@@ -286,32 +313,23 @@ impl LmWorkspace {
         let (m, n) = (residual_count, parameter_count);
         Self {
             m,
-            n,
-            x: vec![0.0; n],
-            x_trial: vec![0.0; n],
+            core: Core::new(n),
             residuals: vec![0.0; m],
             residuals_trial: vec![0.0; m],
             jacobian: Mat::zeros(m, n),
-            column_norms: vec![0.0; n],
-            diag: vec![0.0; n],
-            gradient: vec![0.0; n],
-            step: vec![0.0; n],
-            spectral_step: vec![0.0; n],
-            spectrum: Spectrum::new(n),
             compressor: Compressor::new(m, n),
-            counts: FactorizationCounts::default(),
         }
     }
 
     /// The `(residual_count, parameter_count)` this workspace is sized for.
     pub fn shape(&self) -> (usize, usize) {
-        debug_assert_eq!(self.compressor.shape(), (self.m, self.n));
-        (self.m, self.n)
+        debug_assert_eq!(self.compressor.shape(), (self.m, self.core.n));
+        (self.m, self.core.n)
     }
 
     /// How the Jacobians of the most recent run with this workspace were compressed.
     pub fn last_run_factorizations(&self) -> FactorizationCounts {
-        self.counts
+        self.core.counts
     }
 }
 
@@ -334,6 +352,34 @@ pub fn levenberg_marquardt<P: LeastSquaresProblem + ?Sized>(
     levenberg_marquardt_with_workspace(problem, x0, options, &mut workspace)
 }
 
+fn check_shape(m: usize, n: usize, x0: &[f64], options: &LmOptions) {
+    assert!(
+        m > 0 && n > 0,
+        "the problem must have residuals and parameters (m = {m}, n = {n})"
+    );
+    assert_eq!(
+        x0.len(),
+        n,
+        "x0 has {} entries but the problem has {n} parameters",
+        x0.len()
+    );
+    options.validate();
+}
+
+fn empty_report(options: &LmOptions) -> LmReport {
+    LmReport {
+        termination: Termination::NoProgress,
+        iterations: 0,
+        residual_evaluations: 0,
+        failed_evaluations: 0,
+        rejected_steps: 0,
+        cost_history: Vec::with_capacity(options.max_iterations.min(4096) + 1),
+        initial_sum_of_squares: f64::NAN,
+        final_sum_of_squares: f64::NAN,
+        rank: 0,
+    }
+}
+
 /// [`levenberg_marquardt`] with caller-owned buffers. The workspace is reallocated only if its
 /// shape differs from the problem's; the iteration itself never allocates (apart from growing
 /// `cost_history` past `min(max_iterations, 4096) + 1` entries).
@@ -348,38 +394,21 @@ pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
     workspace: &mut LmWorkspace,
 ) -> LmResult {
     let (m, n) = (problem.residual_count(), problem.parameter_count());
-    assert!(
-        m > 0 && n > 0,
-        "the problem must have residuals and parameters (m = {m}, n = {n})"
-    );
-    assert_eq!(
-        x0.len(),
-        n,
-        "x0 has {} entries but the problem has {n} parameters",
-        x0.len()
-    );
-    options.validate();
+    check_shape(m, n, x0, options);
     if workspace.shape() != (m, n) {
         *workspace = LmWorkspace::new(m, n);
     }
-    workspace.counts = FactorizationCounts::default();
-    let mut run = Run {
-        ws: workspace,
-        options,
-        report: LmReport {
-            termination: Termination::NoProgress,
-            iterations: 0,
-            residual_evaluations: 0,
-            failed_evaluations: 0,
-            rejected_steps: 0,
-            cost_history: Vec::with_capacity(options.max_iterations.min(4096) + 1),
-            initial_sum_of_squares: f64::NAN,
-            final_sum_of_squares: f64::NAN,
-            rank: 0,
-        },
+    workspace.core.counts = FactorizationCounts::default();
+    let mut report = empty_report(options);
+    let ws = &mut *workspace;
+    let mut dense = Dense {
+        problem,
+        residuals: &mut ws.residuals,
+        residuals_trial: &mut ws.residuals_trial,
+        jacobian: &mut ws.jacobian,
+        compressor: &mut ws.compressor,
     };
-    let termination = run.solve(problem, x0);
-    let Run { ws, mut report, .. } = run;
+    let termination = solve(&mut ws.core, &mut dense, options, &mut report, x0);
     report.termination = termination;
     let residuals = if termination == Termination::InitialEvaluationFailed {
         vec![f64::NAN; m]
@@ -387,10 +416,268 @@ pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
         ws.residuals.clone()
     };
     LmResult {
-        x: ws.x.clone(),
+        x: ws.core.x.clone(),
         residuals,
         report,
     }
+}
+
+/// A nonlinear least-squares problem given by its normal equations: the solver never sees the
+/// Jacobian or the residual vector, only `J^T J`, `J^T r` and sums of squares, so a problem
+/// with millions of residuals can be solved in O(n^2) memory (see
+/// [`levenberg_marquardt_normal_equations`]).
+pub trait NormalEquationsProblem {
+    /// Number of residuals m (it sets the rounding level of `J^T J`, see the factor module).
+    fn residual_count(&self) -> usize;
+    /// Number of unknowns n.
+    fn parameter_count(&self) -> usize;
+    /// `sum_i r_i(x)^2`, as accurately as the problem can (compensated summation is expected).
+    /// Err when the model cannot be evaluated at x, with the same meaning as
+    /// [`LeastSquaresProblem::residuals`].
+    fn sum_of_squares(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed>;
+    /// `J^T J` (n x n, both triangles) into `jtj` and `J^T r` into `jtr` at x; returns the sum
+    /// of squares at x. The solver only calls it at the point of its last successful
+    /// `sum_of_squares` call (so cached state may be reused) and zeroes nothing beforehand.
+    fn normal_equations(
+        &mut self,
+        x: &[f64],
+        jtj: faer::MatMut<'_, f64>,
+        jtr: &mut [f64],
+    ) -> Result<f64, EvaluationFailed>;
+    /// `||r(x_ne)||^2 - ||r(x_ss)||^2`, with x_ne the point of the last `normal_equations` call
+    /// and x_ss that of the last successful `sum_of_squares` call, if the problem can evaluate
+    /// it without cancellation (as `sum (r_i - r_new_i)(r_i + r_new_i)`, which the dense solver
+    /// uses). `None` (the default) makes the solver subtract the two sums of squares, which
+    /// cannot resolve a reduction below about `eps ||r||^2`.
+    fn last_reduction(&self) -> Option<f64> {
+        None
+    }
+}
+
+/// Every buffer a normal-equations run needs: O(n^2), whatever the number of residuals.
+#[derive(Debug)]
+pub struct NormalEquationsWorkspace {
+    core: Core,
+    jtj: Mat<f64>,
+    jtr: Vec<f64>,
+    compressor: NormalCompressor,
+}
+
+impl NormalEquationsWorkspace {
+    /// Allocates the buffers for problems with `residual_count` residuals and
+    /// `parameter_count` unknowns.
+    pub fn new(residual_count: usize, parameter_count: usize) -> Self {
+        let n = parameter_count;
+        Self {
+            core: Core::new(n),
+            jtj: Mat::zeros(n, n),
+            jtr: vec![0.0; n],
+            compressor: NormalCompressor::new(residual_count, n),
+        }
+    }
+
+    /// The `(residual_count, parameter_count)` this workspace is sized for.
+    pub fn shape(&self) -> (usize, usize) {
+        self.compressor.shape()
+    }
+
+    /// How the normal equations of the most recent run were compressed: `gram` counts trusted
+    /// Gram spectra, `gram_rejected` those whose unresolved eigenvalues were truncated (there
+    /// is no Jacobian to fall back on); `qr` is always 0.
+    pub fn last_run_factorizations(&self) -> FactorizationCounts {
+        self.core.counts
+    }
+}
+
+/// The outcome of [`levenberg_marquardt_normal_equations`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NormalEquationsResult {
+    /// The best point found (the last accepted iterate; x0 if no step was accepted).
+    pub x: Vec<f64>,
+    /// Statistics and the reason for stopping.
+    pub report: LmReport,
+}
+
+/// [`levenberg_marquardt`] on a problem given by its normal equations. The iteration is the
+/// same code (scaling, trust region, `lmpar`, ratio test, termination tests, report); what
+/// differs is what the problem can supply:
+///
+/// * the column norms are `sqrt(diag(J^T J))`, and the spectrum always comes from the Gram
+///   route. Where the dense solver falls back to a QR of J because the Gram spectrum is not
+///   resolved, this one truncates the eigenvalues at or below 100 times their rounding level
+///   `(sqrt(m) + n) eps lambda_max`: steps and the rank then ignore directions with scaled
+///   singular values below about `10 sqrt((sqrt(m) + n) eps) s_max` (5.6e-6 s_max at m = 2e6),
+///   where the dense solver resolves `rank_rcond`. Steps in a rank-deficient problem are
+///   minimum-norm only to that accuracy;
+/// * the actual reduction is [`NormalEquationsProblem::last_reduction`] when the problem
+///   supplies it, else the difference of the two compensated sums of squares, which cannot
+///   resolve reductions below about `eps ||r||^2` (the product form of the dense solver can):
+///   near the optimum the ratio test then sees rounding a little earlier, so the ftol test may
+///   end the run one iteration sooner or later;
+/// * the gradient `J^T r` comes from the problem, accumulated in whatever order it chooses.
+///
+/// # Panics
+/// As [`levenberg_marquardt`].
+#[must_use]
+pub fn levenberg_marquardt_normal_equations<P: NormalEquationsProblem + ?Sized>(
+    problem: &mut P,
+    x0: &[f64],
+    options: &LmOptions,
+    workspace: &mut NormalEquationsWorkspace,
+) -> NormalEquationsResult {
+    let (m, n) = (problem.residual_count(), problem.parameter_count());
+    check_shape(m, n, x0, options);
+    if workspace.shape() != (m, n) {
+        *workspace = NormalEquationsWorkspace::new(m, n);
+    }
+    workspace.core.counts = FactorizationCounts::default();
+    let mut report = empty_report(options);
+    let ws = &mut *workspace;
+    let mut normal = Normal {
+        problem,
+        jtj: &mut ws.jtj,
+        jtr: &mut ws.jtr,
+        compressor: &mut ws.compressor,
+    };
+    report.termination = solve(&mut ws.core, &mut normal, options, &mut report, x0);
+    NormalEquationsResult {
+        x: ws.core.x.clone(),
+        report,
+    }
+}
+
+/// What the trust-region iteration needs of a problem: the dense adapter works from r and J,
+/// the normal-equations one from `J^T J` and `J^T r`.
+trait Backend {
+    /// The sum of squares at x0.
+    fn start(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed>;
+    /// Linearises at the accepted x and writes the column norms of J; false if that failed or
+    /// gave non-finite values.
+    fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool;
+    /// The spectrum of the column-scaled factor and the gradient `J^T r` at the last
+    /// linearisation.
+    fn compress(
+        &mut self,
+        diag: &[f64],
+        rank_rcond: f64,
+        gradient: &mut [f64],
+        spectrum: &mut Spectrum,
+    ) -> Result<Route, DecompositionFailed>;
+    /// The sum of squares at a trial point.
+    fn trial(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed>;
+    /// `ss - ss_trial` between the accepted and the last trial point, for `ss_trial <= ss`.
+    fn reduction(&mut self, ss: f64, ss_trial: f64) -> f64;
+    /// The last trial point becomes the accepted one.
+    fn accept(&mut self);
+}
+
+struct Dense<'a, P: ?Sized> {
+    problem: &'a mut P,
+    residuals: &'a mut Vec<f64>,
+    residuals_trial: &'a mut Vec<f64>,
+    jacobian: &'a mut Mat<f64>,
+    compressor: &'a mut Compressor,
+}
+
+impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
+    fn start(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed> {
+        self.problem.residuals(x, self.residuals)?;
+        Ok(sum_of_squares(self.residuals))
+    }
+
+    fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool {
+        self.jacobian.fill(0.0);
+        let jac_ok = self.problem.jacobian(x, self.jacobian.as_mut()).is_ok();
+        if !jac_ok || !all_finite(self.jacobian.as_ref()) {
+            return false;
+        }
+        for (j, norm) in column_norms.iter_mut().enumerate() {
+            *norm = column_norm(self.jacobian.col_as_slice(j));
+        }
+        true
+    }
+
+    fn compress(
+        &mut self,
+        diag: &[f64],
+        rank_rcond: f64,
+        gradient: &mut [f64],
+        spectrum: &mut Spectrum,
+    ) -> Result<Route, DecompositionFailed> {
+        self.compressor.compress(
+            self.jacobian.as_mut(),
+            self.residuals,
+            diag,
+            rank_rcond,
+            gradient,
+            spectrum,
+        )
+    }
+
+    fn trial(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed> {
+        self.problem.residuals(x, self.residuals_trial)?;
+        Ok(sum_of_squares(self.residuals_trial))
+    }
+
+    fn reduction(&mut self, _ss: f64, _ss_trial: f64) -> f64 {
+        reduction(self.residuals, self.residuals_trial)
+    }
+
+    fn accept(&mut self) {
+        std::mem::swap(self.residuals, self.residuals_trial);
+    }
+}
+
+struct Normal<'a, P: ?Sized> {
+    problem: &'a mut P,
+    jtj: &'a mut Mat<f64>,
+    jtr: &'a mut Vec<f64>,
+    compressor: &'a mut NormalCompressor,
+}
+
+impl<P: NormalEquationsProblem + ?Sized> Backend for Normal<'_, P> {
+    fn start(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed> {
+        self.problem.sum_of_squares(x)
+    }
+
+    fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool {
+        if self
+            .problem
+            .normal_equations(x, self.jtj.as_mut(), self.jtr)
+            .is_err()
+            || !all_finite(self.jtj.as_ref())
+            || !self.jtr.iter().all(|v| v.is_finite())
+        {
+            return false;
+        }
+        for (j, norm) in column_norms.iter_mut().enumerate() {
+            // A Gram diagonal is a sum of squares; rounding cannot make it negative.
+            *norm = self.jtj[(j, j)].max(0.0).sqrt();
+        }
+        true
+    }
+
+    fn compress(
+        &mut self,
+        diag: &[f64],
+        rank_rcond: f64,
+        gradient: &mut [f64],
+        spectrum: &mut Spectrum,
+    ) -> Result<Route, DecompositionFailed> {
+        gradient.copy_from_slice(self.jtr);
+        self.compressor
+            .compress(self.jtj.as_ref(), self.jtr, diag, rank_rcond, spectrum)
+    }
+
+    fn trial(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed> {
+        self.problem.sum_of_squares(x)
+    }
+
+    fn reduction(&mut self, ss: f64, ss_trial: f64) -> f64 {
+        self.problem.last_reduction().unwrap_or(ss - ss_trial)
+    }
+
+    fn accept(&mut self) {}
 }
 
 /// Acceptance threshold on actual / predicted reduction (MINPACK `p0001`).
@@ -404,253 +691,235 @@ const FAILURE_SHRINK: f64 = 0.25;
 /// nonzero (the radius test fires long before); the cap matters only for x = 0.
 const MAX_CONSECUTIVE_FAILURES: usize = 50;
 
-struct Run<'a> {
-    ws: &'a mut LmWorkspace,
-    options: &'a LmOptions,
-    report: LmReport,
-}
+fn solve<B: Backend>(
+    ws: &mut Core,
+    backend: &mut B,
+    opts: &LmOptions,
+    report: &mut LmReport,
+    x0: &[f64],
+) -> Termination {
+    let opts = *opts;
+    let n = ws.n;
+    let eps = f64::EPSILON;
 
-impl Run<'_> {
-    fn solve<P: LeastSquaresProblem + ?Sized>(
-        &mut self,
-        problem: &mut P,
-        x0: &[f64],
-    ) -> Termination {
-        let opts = *self.options;
-        let n = self.ws.n;
-        let eps = f64::EPSILON;
-        let ws = &mut *self.ws;
-        let report = &mut self.report;
+    ws.x.copy_from_slice(x0);
+    report.residual_evaluations = 1;
+    let Ok(mut ss) = backend.start(&ws.x) else {
+        return Termination::InitialEvaluationFailed;
+    };
+    if !ss.is_finite() {
+        return Termination::InitialEvaluationFailed;
+    }
+    let mut fnorm = ss.sqrt();
+    report.cost_history.push(ss);
+    report.initial_sum_of_squares = ss;
+    report.final_sum_of_squares = ss;
 
-        ws.x.copy_from_slice(x0);
-        report.residual_evaluations = 1;
-        if problem.residuals(&ws.x, &mut ws.residuals).is_err() {
-            return Termination::InitialEvaluationFailed;
+    let mut par = 0.0;
+    let mut delta = 0.0;
+    let mut xnorm = 0.0;
+    let mut accepted_any = false;
+
+    loop {
+        // ---- outer iteration: a new Jacobian at the current (accepted) x ----
+        if report.iterations >= opts.max_iterations {
+            return Termination::MaxIterations;
         }
-        let mut ss = sum_of_squares(&ws.residuals);
-        if !ss.is_finite() {
-            return Termination::InitialEvaluationFailed;
+        let jac_ok = backend.linearise(&ws.x, &mut ws.column_norms);
+        report.iterations += 1;
+        if !jac_ok {
+            return Termination::JacobianEvaluationFailed;
         }
-        let mut fnorm = ss.sqrt();
-        report.cost_history.push(ss);
-        report.initial_sum_of_squares = ss;
-        report.final_sum_of_squares = ss;
+        let first = report.iterations == 1;
+        if first {
+            for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
+                *d = if c == 0.0 { 1.0 } else { c };
+            }
+            xnorm = scaled_norm(&ws.diag, &ws.x);
+            delta = opts.step_bound * xnorm;
+            if delta == 0.0 {
+                delta = opts.step_bound;
+            }
+        } else {
+            for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
+                *d = d.max(c);
+            }
+        }
 
-        let mut par = 0.0;
-        let mut delta = 0.0;
-        let mut xnorm = 0.0;
-        let mut accepted_any = false;
+        let route = backend.compress(
+            &ws.diag,
+            opts.rank_rcond,
+            &mut ws.gradient,
+            &mut ws.spectrum,
+        );
+        match route {
+            Ok(Route::Qr) => ws.counts.qr += 1,
+            Ok(Route::Gram) => ws.counts.gram += 1,
+            Ok(Route::GramRejected | Route::GramTruncated) => ws.counts.gram_rejected += 1,
+            // No step direction can be computed; the current point is the best one known.
+            Err(_) => return Termination::NoProgress,
+        }
+        let rank = ws.spectrum.rank;
+        report.rank = rank;
+        if first && rank < n && !opts.allow_rank_deficient {
+            return Termination::RankDeficient { rank };
+        }
+        if ss == 0.0 {
+            return Termination::ZeroResidual;
+        }
 
+        // MINPACK's gradient test: largest cosine between r and a column of J.
+        let mut gnorm: f64 = 0.0;
+        for (&g, &c) in ws.gradient.iter().zip(&ws.column_norms) {
+            if c != 0.0 {
+                gnorm = gnorm.max((g / (c * fnorm)).abs());
+            }
+        }
+        if gnorm <= opts.gtol {
+            return Termination::Gtol;
+        }
+
+        // Failed evaluations in the current streak of rejections.
+        let mut failures_since_accept = 0usize;
+        let mut consecutive_failures = 0usize;
         loop {
-            // ---- outer iteration: a new Jacobian at the current (accepted) x ----
-            if report.iterations >= opts.max_iterations {
-                return Termination::MaxIterations;
-            }
-            ws.jacobian.fill(0.0);
-            let jac_ok = problem.jacobian(&ws.x, ws.jacobian.as_mut()).is_ok();
-            report.iterations += 1;
-            if !jac_ok || !all_finite(ws.jacobian.as_ref()) {
-                return Termination::JacobianEvaluationFailed;
-            }
-            for (j, norm) in ws.column_norms.iter_mut().enumerate() {
-                *norm = column_norm(ws.jacobian.col_as_slice(j));
-            }
-            let first = report.iterations == 1;
-            if first {
-                for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
-                    *d = if c == 0.0 { 1.0 } else { c };
-                }
-                xnorm = scaled_norm(&ws.diag, &ws.x);
-                delta = opts.step_bound * xnorm;
-                if delta == 0.0 {
-                    delta = opts.step_bound;
-                }
-            } else {
-                for (d, &c) in ws.diag.iter_mut().zip(&ws.column_norms) {
-                    *d = d.max(c);
-                }
-            }
-
-            let route = ws.compressor.compress(
-                ws.jacobian.as_mut(),
-                &ws.residuals,
-                &ws.diag,
-                opts.rank_rcond,
-                &mut ws.gradient,
-                &mut ws.spectrum,
+            // ---- inner iteration: trial steps until one is accepted ----
+            let spectrum = &ws.spectrum;
+            let damped = lmpar::lm_parameter(
+                &spectrum.s[..rank],
+                &spectrum.w[..rank],
+                delta,
+                par,
+                &mut ws.spectral_step[..rank],
             );
-            match route {
-                Ok(Route::Qr) => ws.counts.qr += 1,
-                Ok(Route::Gram) => ws.counts.gram += 1,
-                Ok(Route::GramRejected) => ws.counts.gram_rejected += 1,
-                // No step direction can be computed; the current point is the best one known.
-                Err(_) => return Termination::NoProgress,
+            par = damped.par;
+            let pnorm = damped.norm;
+            ws.step.fill(0.0);
+            for (i, &zi) in ws.spectral_step[..rank].iter().enumerate() {
+                for (p, &vji) in ws.step.iter_mut().zip(spectrum.v.col_as_slice(i)) {
+                    *p += vji * zi;
+                }
             }
-            let rank = ws.spectrum.rank;
-            report.rank = rank;
-            if first && rank < n && !opts.allow_rank_deficient {
-                return Termination::RankDeficient { rank };
+            for (((xt, &x), &p), &d) in ws.x_trial.iter_mut().zip(&ws.x).zip(&ws.step).zip(&ws.diag)
+            {
+                *xt = x + p / d;
             }
-            if ss == 0.0 {
-                return Termination::ZeroResidual;
+            if !accepted_any {
+                delta = delta.min(pnorm);
             }
 
-            // MINPACK's gradient test: largest cosine between r and a column of J.
-            let mut gnorm: f64 = 0.0;
-            for (&g, &c) in ws.gradient.iter().zip(&ws.column_norms) {
-                if c != 0.0 {
-                    gnorm = gnorm.max((g / (c * fnorm)).abs());
-                }
-            }
-            if gnorm <= opts.gtol {
-                return Termination::Gtol;
-            }
-
-            // Failed evaluations in the current streak of rejections.
-            let mut failures_since_accept = 0usize;
-            let mut consecutive_failures = 0usize;
-            loop {
-                // ---- inner iteration: trial steps until one is accepted ----
-                let spectrum = &ws.spectrum;
-                let damped = lmpar::lm_parameter(
-                    &spectrum.s[..rank],
-                    &spectrum.w[..rank],
-                    delta,
-                    par,
-                    &mut ws.spectral_step[..rank],
-                );
-                par = damped.par;
-                let pnorm = damped.norm;
-                ws.step.fill(0.0);
-                for (i, &zi) in ws.spectral_step[..rank].iter().enumerate() {
-                    for (p, &vji) in ws.step.iter_mut().zip(spectrum.v.col_as_slice(i)) {
-                        *p += vji * zi;
-                    }
-                }
-                for (((xt, &x), &p), &d) in
-                    ws.x_trial.iter_mut().zip(&ws.x).zip(&ws.step).zip(&ws.diag)
-                {
-                    *xt = x + p / d;
-                }
-                if !accepted_any {
-                    delta = delta.min(pnorm);
-                }
-
-                report.residual_evaluations += 1;
-                let evaluated = problem.residuals(&ws.x_trial, &mut ws.residuals_trial);
-                let ss_trial = if evaluated.is_ok() {
-                    sum_of_squares(&ws.residuals_trial)
-                } else {
+            report.residual_evaluations += 1;
+            let ss_trial = backend
+                .trial(&ws.x_trial)
+                .unwrap_or_else(|EvaluationFailed| {
                     report.failed_evaluations += 1;
                     f64::NAN
-                };
-                if !ss_trial.is_finite() {
-                    report.rejected_steps += 1;
-                    failures_since_accept += 1;
-                    consecutive_failures += 1;
-                    delta = FAILURE_SHRINK * delta.min(pnorm);
-                    par /= FAILURE_SHRINK;
-                    if consecutive_failures >= MAX_CONSECUTIVE_FAILURES
-                        || delta <= opts.xtol.max(eps) * xnorm
-                    {
-                        return Termination::NoProgress;
-                    }
-                    continue;
+                });
+            if !ss_trial.is_finite() {
+                report.rejected_steps += 1;
+                failures_since_accept += 1;
+                consecutive_failures += 1;
+                delta = FAILURE_SHRINK * delta.min(pnorm);
+                par /= FAILURE_SHRINK;
+                if consecutive_failures >= MAX_CONSECUTIVE_FAILURES
+                    || delta <= opts.xtol.max(eps) * xnorm
+                {
+                    return Termination::NoProgress;
                 }
-                consecutive_failures = 0;
-                let fnorm_trial = ss_trial.sqrt();
+                continue;
+            }
+            consecutive_failures = 0;
+            let fnorm_trial = ss_trial.sqrt();
 
-                // Scaled actual reduction; see the module documentation for the product form.
-                let actred = if 0.1 * fnorm_trial >= fnorm {
-                    -1.0
-                } else if ss_trial > ss {
-                    // The compensated sums are the reference for the sign: never accept a step
-                    // whose computed cost went up, even by an ulp.
-                    (ss - ss_trial) / ss
+            // Scaled actual reduction; see the module documentation for the product form.
+            let actred = if 0.1 * fnorm_trial >= fnorm {
+                -1.0
+            } else if ss_trial > ss {
+                // The compensated sums are the reference for the sign: never accept a step
+                // whose computed cost went up, even by an ulp.
+                (ss - ss_trial) / ss
+            } else {
+                backend.reduction(ss, ss_trial) / ss
+            };
+            // Scaled predicted reduction and directional derivative.
+            let model_norm = ws.spectrum.s[..rank]
+                .iter()
+                .zip(&ws.spectral_step[..rank])
+                .map(|(&s, &z)| (s * z) * (s * z))
+                .sum::<f64>()
+                .sqrt();
+            let temp1 = model_norm / fnorm;
+            let temp2 = if pnorm == 0.0 {
+                0.0
+            } else {
+                par.sqrt() * pnorm / fnorm
+            };
+            let prered = temp1 * temp1 + temp2 * temp2 / 0.5;
+            let dirder = -(temp1 * temp1 + temp2 * temp2);
+            let ratio = if prered != 0.0 { actred / prered } else { 0.0 };
+
+            // MINPACK's radius update.
+            if ratio <= 0.25 {
+                let mut temp = if actred >= 0.0 {
+                    0.5
                 } else {
-                    reduction(&ws.residuals, &ws.residuals_trial) / ss
+                    0.5 * dirder / (dirder + 0.5 * actred)
                 };
-                // Scaled predicted reduction and directional derivative.
-                let model_norm = ws.spectrum.s[..rank]
-                    .iter()
-                    .zip(&ws.spectral_step[..rank])
-                    .map(|(&s, &z)| (s * z) * (s * z))
-                    .sum::<f64>()
-                    .sqrt();
-                let temp1 = model_norm / fnorm;
-                let temp2 = if pnorm == 0.0 {
-                    0.0
+                if 0.1 * fnorm_trial >= fnorm || temp < 0.1 {
+                    temp = 0.1;
+                }
+                delta = temp * delta.min(pnorm / 0.1);
+                par /= temp;
+            } else if par == 0.0 || ratio >= 0.75 {
+                delta = pnorm / 0.5;
+                par *= 0.5;
+            }
+
+            let accepted = ratio >= ACCEPT_RATIO;
+            if accepted {
+                std::mem::swap(&mut ws.x, &mut ws.x_trial);
+                backend.accept();
+                ss = ss_trial;
+                fnorm = fnorm_trial;
+                xnorm = scaled_norm(&ws.diag, &ws.x);
+                report.cost_history.push(ss);
+                report.final_sum_of_squares = ss;
+                accepted_any = true;
+                failures_since_accept = 0;
+                if ss == 0.0 {
+                    return Termination::ZeroResidual;
+                }
+            } else {
+                report.rejected_steps += 1;
+            }
+
+            // MINPACK's convergence tests.
+            let ftol_met = actred.abs() <= opts.ftol && prered <= opts.ftol && 0.5 * ratio <= 1.0;
+            let xtol_met = delta <= opts.xtol * xnorm;
+            // A radius that collapsed while trial points kept failing is not convergence.
+            let collapsed_on_failures = failures_since_accept > 0;
+            match (ftol_met, xtol_met) {
+                (true, true) if !collapsed_on_failures => return Termination::FtolAndXtol,
+                (true, _) => return Termination::Ftol,
+                (false, true) if collapsed_on_failures => return Termination::NoProgress,
+                (false, true) => return Termination::Xtol,
+                (false, false) => {}
+            }
+            if actred.abs() <= eps && prered <= eps && 0.5 * ratio <= 1.0 {
+                return Termination::Ftol;
+            }
+            if delta <= eps * xnorm {
+                return if collapsed_on_failures {
+                    Termination::NoProgress
                 } else {
-                    par.sqrt() * pnorm / fnorm
+                    Termination::Xtol
                 };
-                let prered = temp1 * temp1 + temp2 * temp2 / 0.5;
-                let dirder = -(temp1 * temp1 + temp2 * temp2);
-                let ratio = if prered != 0.0 { actred / prered } else { 0.0 };
-
-                // MINPACK's radius update.
-                if ratio <= 0.25 {
-                    let mut temp = if actred >= 0.0 {
-                        0.5
-                    } else {
-                        0.5 * dirder / (dirder + 0.5 * actred)
-                    };
-                    if 0.1 * fnorm_trial >= fnorm || temp < 0.1 {
-                        temp = 0.1;
-                    }
-                    delta = temp * delta.min(pnorm / 0.1);
-                    par /= temp;
-                } else if par == 0.0 || ratio >= 0.75 {
-                    delta = pnorm / 0.5;
-                    par *= 0.5;
-                }
-
-                let accepted = ratio >= ACCEPT_RATIO;
-                if accepted {
-                    std::mem::swap(&mut ws.x, &mut ws.x_trial);
-                    std::mem::swap(&mut ws.residuals, &mut ws.residuals_trial);
-                    ss = ss_trial;
-                    fnorm = fnorm_trial;
-                    xnorm = scaled_norm(&ws.diag, &ws.x);
-                    report.cost_history.push(ss);
-                    report.final_sum_of_squares = ss;
-                    accepted_any = true;
-                    failures_since_accept = 0;
-                    if ss == 0.0 {
-                        return Termination::ZeroResidual;
-                    }
-                } else {
-                    report.rejected_steps += 1;
-                }
-
-                // MINPACK's convergence tests.
-                let ftol_met =
-                    actred.abs() <= opts.ftol && prered <= opts.ftol && 0.5 * ratio <= 1.0;
-                let xtol_met = delta <= opts.xtol * xnorm;
-                // A radius that collapsed while trial points kept failing is not convergence.
-                let collapsed_on_failures = failures_since_accept > 0;
-                match (ftol_met, xtol_met) {
-                    (true, true) if !collapsed_on_failures => return Termination::FtolAndXtol,
-                    (true, _) => return Termination::Ftol,
-                    (false, true) if collapsed_on_failures => return Termination::NoProgress,
-                    (false, true) => return Termination::Xtol,
-                    (false, false) => {}
-                }
-                if actred.abs() <= eps && prered <= eps && 0.5 * ratio <= 1.0 {
-                    return Termination::Ftol;
-                }
-                if delta <= eps * xnorm {
-                    return if collapsed_on_failures {
-                        Termination::NoProgress
-                    } else {
-                        Termination::Xtol
-                    };
-                }
-                if gnorm <= eps {
-                    return Termination::Gtol;
-                }
-                if accepted {
-                    break;
-                }
+            }
+            if gnorm <= eps {
+                return Termination::Gtol;
+            }
+            if accepted {
+                break;
             }
         }
     }
@@ -682,7 +951,7 @@ fn scaled_norm(diag: &[f64], x: &[f64]) -> f64 {
 
 /// Error-free product `a * b = p + e` (Dekker), without relying on a hardware FMA.
 #[inline]
-fn two_product(a: f64, b: f64) -> (f64, f64) {
+pub(crate) fn two_product(a: f64, b: f64) -> (f64, f64) {
     const SPLITTER: f64 = 134_217_729.0; // 2^27 + 1
     let p = a * b;
     let ca = SPLITTER * a;

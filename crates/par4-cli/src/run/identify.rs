@@ -68,6 +68,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             allow_rank_deficient: job.allow_rank_deficient,
             ..IdentifyOptions::default().solver
         },
+        start: job.start,
         ..IdentifyOptions::default()
     };
     let ids: Vec<Option<String>> = data.rows.iter().map(|r| r.id.clone()).collect();
@@ -85,6 +86,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         options.selection.len(),
         pairs.len()
     ));
+    let mut inverse = None;
     let (result, frame) = match job.mode {
         ResidualMode::Distances => (
             identify::identify_distances(&job.nominal, &joints, &points, &ids, &pairs, &options)?,
@@ -100,6 +102,21 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
                 &options,
             )?;
             (r.identification.clone(), Some(r))
+        }
+        ResidualMode::Ikm => {
+            let r = identify::identify_ikm(&job.nominal, &joints, &points, &ids, &pairs, &options)?;
+            for row in &r.inverse.excluded {
+                tracing::warn!(
+                    "row {}{} left out of the inverse formulation: {}",
+                    row.index + 1,
+                    row.id
+                        .as_ref()
+                        .map_or(String::new(), |id| format!(" ({id})")),
+                    row.reason
+                );
+            }
+            inverse = Some(r.inverse);
+            (r.identification, None)
         }
     };
     spinner.set_message(format!(
@@ -125,7 +142,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     };
     out.write(params_name, params)?;
     out.write("residuals.csv", residuals_csv(&result))?;
-    let summary = summary_json(&result, &data, frame.as_ref(), job);
+    let summary = summary_json(&result, &data, frame.as_ref(), inverse.as_ref(), job);
     out.write(
         "summary.json",
         serde_json::to_string_pretty(&summary).context("summary.json")? + "\n",
@@ -167,7 +184,14 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     })
 }
 
+/// Above this many pairs `residuals.csv` summarises per point: all pairs of 2000 points would
+/// make 2 million rows, a 220 MB file that takes longer to write than the identification.
+const MAX_RESIDUAL_ROWS: usize = 100_000;
+
 fn residuals_csv(result: &Identification) -> String {
+    if result.pairs.len() > MAX_RESIDUAL_ROWS {
+        return point_residuals_csv(result);
+    }
     let mut csv = String::from(
         "pair,a,b,measured_mm,model_before_mm,model_after_mm,error_before_mm,error_after_mm\n",
     );
@@ -182,6 +206,43 @@ fn residuals_csv(result: &Identification) -> String {
             "{k},{a},{b},{dr:?},{before:?},{after:?},{:?},{:?}",
             before - dr,
             after - dr
+        );
+    }
+    csv
+}
+
+/// Per point, the distance errors of the pairs it takes part in: which points fit badly is
+/// what a reader of a per-pair file of a large campaign would look for.
+fn point_residuals_csv(result: &Identification) -> String {
+    let points = result.poses.len();
+    let mut count = vec![0usize; points];
+    let mut before = vec![0.0_f64; points];
+    let mut after = vec![0.0_f64; points];
+    let mut worst = vec![0.0_f64; points];
+    for (k, &(a, b)) in result.pairs.iter().enumerate() {
+        let dr = result.measured_distances[k];
+        let (e0, e1) = (
+            result.model_distances_before[k] - dr,
+            result.model_distances_after[k] - dr,
+        );
+        for i in [a, b] {
+            count[i] += 1;
+            before[i] += e0 * e0;
+            after[i] += e1 * e1;
+            worst[i] = worst[i].max(e1.abs());
+        }
+    }
+    let mut csv =
+        String::from("point,pairs,rms_error_before_mm,rms_error_after_mm,max_abs_error_after_mm\n");
+    for i in 0..points {
+        let c = count[i].max(1) as f64;
+        let _ = writeln!(
+            csv,
+            "{i},{},{:?},{:?},{:?}",
+            count[i],
+            (before[i] / c).sqrt(),
+            (after[i] / c).sqrt(),
+            worst[i]
         );
     }
     csv
@@ -222,6 +283,7 @@ fn summary_json(
     result: &Identification,
     data: &Data,
     frame: Option<&identify::PositionIdentification>,
+    inverse: Option<&identify::InverseIdentification>,
     job: &IdentifyJob,
 ) -> serde_json::Value {
     let names: Vec<String> = result
@@ -283,6 +345,35 @@ fn summary_json(
         });
         summary["positions_before"] = json!({"rms_mm": f.positions_before.rms_mm, "max_mm": f.positions_before.max_mm, "mean_mm": f.positions_before.mean_mm});
         summary["positions_after"] = json!({"rms_mm": f.positions_after.rms_mm, "max_mm": f.positions_after.max_mm, "mean_mm": f.positions_after.mean_mm});
+    }
+    if let Some(stage) = &result.inverse_stage {
+        summary["inverse_stage"] = json!({
+            "termination": stage.termination.describe(),
+            "iterations": stage.iterations,
+            "joint_residuals_before": {"rms_mm": stage.before.rms_mm, "max_mm": stage.before.max_mm},
+            "joint_residuals_after": {"rms_mm": stage.after.rms_mm, "max_mm": stage.after.max_mm},
+            "excluded_rows": stage.excluded.iter().map(|e| json!({"row": e.index + 1, "id": e.id, "reason": e.reason})).collect::<Vec<_>>(),
+            "not_used": stage.not_used,
+        });
+    }
+    if let Some(r) = inverse {
+        let (phi, gamma, psi) = r.frame.euler_zyx();
+        let t = r.frame.translation;
+        summary["tracker_to_robot"] = json!({
+            "phi_deg": phi.to_degrees(), "gamma_deg": gamma.to_degrees(), "psi_deg": psi.to_degrees(),
+            "origin_mm": [t.x, t.y, t.z],
+        });
+        summary["joint_residuals_before"] =
+            json!({"rms_mm": r.before.rms_mm, "max_mm": r.before.max_mm});
+        summary["joint_residuals_after"] =
+            json!({"rms_mm": r.after.rms_mm, "max_mm": r.after.max_mm});
+        summary["reseated_thetas"] = json!(r.reseated_thetas);
+        summary["excluded_rows"] = json!(
+            r.excluded
+                .iter()
+                .map(|e| json!({"row": e.index + 1, "id": e.id, "reason": e.reason}))
+                .collect::<Vec<_>>()
+        );
     }
     summary
 }

@@ -44,7 +44,7 @@ pub(super) const GRAM_ROW_RATIO: usize = 8;
 /// accuracy of about 1 / GRAM_TRUST, so LM steps computed from it are accurate to ~1e-4 and the
 /// refinement described in the module documentation converges within a step or two. For
 /// m = 7140, n = 22 this accepts scaled condition numbers up to about 6e4.
-const GRAM_TRUST: f64 = 1e4;
+pub(crate) const GRAM_TRUST: f64 = 1e4;
 
 /// How a Jacobian was compressed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,6 +55,9 @@ pub(super) enum Route {
     Gram,
     /// The Gram spectrum was not accurate enough; QR of J was used instead.
     GramRejected,
+    /// Normal equations without J whose Gram spectrum was not accurate enough: its unresolved
+    /// eigenvalues were truncated (see [`GRAM_FLOOR`]).
+    GramTruncated,
 }
 
 /// A faer decomposition failed to converge (never observed for finite input).
@@ -97,14 +100,10 @@ pub(super) struct Compressor {
     /// `R D^-1` (n x n), rows past `min(m, n)` zero.
     rhat: Mat<f64>,
     u: Mat<f64>,
-    /// Scaled Gram matrix (only the lower triangle is read by the eigensolver).
-    gram: Mat<f64>,
-    eigenvectors: Mat<f64>,
-    eigenvalues: Vec<f64>,
+    /// The Gram route's buffers (0 x 0 when the route is not used).
+    gram: GramEigen,
     /// Leading n entries of `Q^T r`.
     c: Vec<f64>,
-    /// `D^-1 J^T r`.
-    scaled_gradient: Vec<f64>,
     scratch: MemBuffer,
 }
 
@@ -123,7 +122,7 @@ impl Compressor {
         let size = m.min(n);
         let block = qr::recommended_block_size::<f64>(m, n);
         let use_gram = m > GRAM_ROW_RATIO * n;
-        let mut requirements = vec![
+        let requirements = vec![
             qr::qr_in_place_scratch::<f64>(m, n, block, PAR, Default::default()),
             householder::apply_block_householder_sequence_transpose_on_the_left_in_place_scratch::<
                 f64,
@@ -137,14 +136,6 @@ impl Compressor {
                 Default::default(),
             ),
         ];
-        if use_gram {
-            requirements.push(evd::self_adjoint_evd_scratch::<f64>(
-                n,
-                ComputeEigenvectors::Yes,
-                PAR,
-                Default::default(),
-            ));
-        }
         let gram_dim = if use_gram { n } else { 0 };
         Self {
             m,
@@ -154,11 +145,8 @@ impl Compressor {
             qtr: Mat::zeros(m, 1),
             rhat: Mat::zeros(n, n),
             u: Mat::zeros(n, n),
-            gram: Mat::zeros(gram_dim, gram_dim),
-            eigenvectors: Mat::zeros(gram_dim, gram_dim),
-            eigenvalues: vec![0.0; gram_dim],
+            gram: GramEigen::new(gram_dim),
             c: vec![0.0; n],
-            scaled_gradient: vec![0.0; n],
             scratch: MemBuffer::new(StackReq::any_of(&requirements)),
         }
     }
@@ -286,15 +274,80 @@ impl Compressor {
         rank_rcond: f64,
         out: &mut Spectrum,
     ) -> bool {
-        let (m, n) = (self.m, self.n);
         matmul(
-            self.gram.as_mut(),
+            self.gram.gram.as_mut(),
             Accum::Replace,
             jac.transpose(),
             jac,
             1.0,
             PAR,
         );
+        self.gram
+            .spectrum(self.m, gradient, diag, rank_rcond, false, out)
+            .is_some_and(|trusted| trusted)
+    }
+}
+
+/// Eigenvalues of a Gram matrix at or below `GRAM_FLOOR` times its rounding level
+/// `(sqrt(m) + n) eps lambda_max` are indistinguishable from zero. The normal-equations route,
+/// which has no Jacobian to fall back on, truncates them; 100 leaves room for rounding that is
+/// larger than the random-walk estimate while still resolving scaled condition numbers up to
+/// about 1.8e5 at m = 2e6 (6.5e5 at m = 7140).
+pub(crate) const GRAM_FLOOR: f64 = 100.0;
+
+/// The rounding level of the eigenvalues of an m-row Gram matrix of dimension n.
+pub(crate) fn gram_rounding(m: usize, n: usize, lambda_max: f64) -> f64 {
+    ((m as f64).sqrt() + n as f64) * f64::EPSILON * lambda_max
+}
+
+/// Buffers and scratch for the spectrum of a scaled Gram matrix `D^-1 J^T J D^-1`.
+pub(super) struct GramEigen {
+    /// `J^T J` on input (only the lower triangle is read), scaled in place.
+    pub(super) gram: Mat<f64>,
+    eigenvectors: Mat<f64>,
+    eigenvalues: Vec<f64>,
+    /// `D^-1 J^T r`.
+    scaled_gradient: Vec<f64>,
+    scratch: MemBuffer,
+}
+
+impl GramEigen {
+    pub(super) fn new(n: usize) -> Self {
+        Self {
+            gram: Mat::zeros(n, n),
+            eigenvectors: Mat::zeros(n, n),
+            eigenvalues: vec![0.0; n],
+            scaled_gradient: vec![0.0; n],
+            // faer's scratch query underflows for n = 0 (a QR-only compressor).
+            scratch: MemBuffer::new(if n == 0 {
+                StackReq::empty()
+            } else {
+                evd::self_adjoint_evd_scratch::<f64>(
+                    n,
+                    ComputeEigenvectors::Yes,
+                    PAR,
+                    Default::default(),
+                )
+            }),
+        }
+    }
+
+    /// The spectrum from the unscaled `J^T J` in `self.gram` (lower triangle) of an m-row
+    /// Jacobian, and its gradient `J^T r`. Returns whether every eigenvalue that matters was
+    /// resolved (see [`GRAM_TRUST`]), or None if the eigensolver failed. When it was not and
+    /// `truncate_unresolved` is false, `out` is left unusable (the caller falls back to QR);
+    /// when it is true, the eigenvalues at or below [`GRAM_FLOOR`] times the rounding level
+    /// are set to zero, which removes their directions from the step and the rank.
+    pub(super) fn spectrum(
+        &mut self,
+        m: usize,
+        gradient: &[f64],
+        diag: &[f64],
+        rank_rcond: f64,
+        truncate_unresolved: bool,
+        out: &mut Spectrum,
+    ) -> Option<bool> {
+        let n = self.gram.nrows();
         for j in 0..n {
             for i in j..n {
                 self.gram[(i, j)] /= diag[i] * diag[j];
@@ -314,24 +367,30 @@ impl Compressor {
         )
         .is_err()
         {
-            return false;
+            return None;
         }
 
         // Eigenvalues come non-decreasing.
         let lambda_max = self.eigenvalues[n - 1];
         let lambda_min = self.eigenvalues[0];
-        let rounding = ((m as f64).sqrt() + n as f64) * f64::EPSILON * lambda_max;
+        let rounding = gram_rounding(m, n, lambda_max);
         let trust_floor = GRAM_TRUST * rounding;
         let cut = rank_rcond * rank_rcond * lambda_max;
         // Either every eigenvalue is resolved, or the user's cut is coarse enough that whatever
         // is unresolved is discarded anyway.
         let trusted = lambda_min > trust_floor || cut >= 2.0 * trust_floor;
-        if !trusted {
-            return false;
+        if !trusted && !truncate_unresolved {
+            return Some(false);
         }
+        let zero_floor = if trusted { 0.0 } else { GRAM_FLOOR * rounding };
         for i in 0..n {
             let src = n - 1 - i;
-            let si = self.eigenvalues[src].max(0.0).sqrt();
+            let lambda = self.eigenvalues[src];
+            let si = if lambda > zero_floor {
+                lambda.sqrt()
+            } else {
+                0.0
+            };
             out.s[i] = si;
             let (vi, ei) = (
                 out.v.col_as_slice_mut(i),
@@ -348,7 +407,63 @@ impl Compressor {
                 0.0
             };
         }
-        true
+        Some(trusted)
+    }
+}
+
+/// Compression of normal equations `J^T J`, `J^T r` given without `J` (the streamed route):
+/// only the Gram route exists, with truncation of what it cannot resolve.
+pub(super) struct NormalCompressor {
+    m: usize,
+    gram: GramEigen,
+}
+
+impl std::fmt::Debug for NormalCompressor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NormalCompressor")
+            .field("m", &self.m)
+            .field("n", &self.gram.gram.nrows())
+            .finish_non_exhaustive()
+    }
+}
+
+impl NormalCompressor {
+    pub(super) fn new(m: usize, n: usize) -> Self {
+        Self {
+            m,
+            gram: GramEigen::new(n),
+        }
+    }
+
+    pub(super) fn shape(&self) -> (usize, usize) {
+        (self.m, self.gram.gram.nrows())
+    }
+
+    /// The spectrum of `D^-1 jtj D^-1` (lower triangle of `jtj` read) with gradient `jtr`.
+    pub(super) fn compress(
+        &mut self,
+        jtj: MatRef<'_, f64>,
+        jtr: &[f64],
+        diag: &[f64],
+        rank_rcond: f64,
+        out: &mut Spectrum,
+    ) -> Result<Route, DecompositionFailed> {
+        let n = self.gram.gram.nrows();
+        for j in 0..n {
+            for i in j..n {
+                self.gram.gram[(i, j)] = jtj[(i, j)];
+            }
+        }
+        let trusted = self
+            .gram
+            .spectrum(self.m, jtr, diag, rank_rcond, true, out)
+            .ok_or(DecompositionFailed)?;
+        out.rank = numerical_rank(&out.s, rank_rcond);
+        Ok(if trusted {
+            Route::Gram
+        } else {
+            Route::GramTruncated
+        })
     }
 }
 

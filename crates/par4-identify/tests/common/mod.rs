@@ -16,6 +16,8 @@ pub struct Campaign {
     pub truth: Geometry,
     pub joints: Vec<Joints>,
     pub points: Vec<[f64; 3]>,
+    /// Robot frame to tracker frame: `points[k]` is `frame.apply(true position) + noise`.
+    pub frame: RigidTransform,
 }
 
 /// The nominal with the 22 identified parameters moved uniformly within +-`mm` and +-`deg`.
@@ -88,6 +90,7 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         truth,
         joints,
         points,
+        frame,
     }
 }
 

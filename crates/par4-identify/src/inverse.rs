@@ -1,0 +1,1221 @@
+//! The inverse (IKM-residual) formulation: joint errors of the closed-form IKM at the measured
+//! points, with the tracker frame and each point's plate rotation as unknowns.
+//!
+//! For measurement k with joint readings q_k and tracker point m_k, and chain i,
+//!
+//! r_{4k+i} = w_i wrap(q_{i,k} - IKM_i(R(phi, gamma, psi) R0 m_k + o, theta_k; K)),
+//!
+//! where (phi, gamma, psi, o) is the tracker-to-robot transform (a rotation R0 fixed at the
+//! start times a Z-Y-X correction, so the parametrisation has no gimbal lock near the start) and
+//! theta_k is the plate rotation at point k, which the tracker does not see. The weight w_i is
+//! the nominal arm length l_i: w_i dq is the displacement of the arm tip in mm, so the cost is
+//! in mm^2 like the distance formulation's. The residuals are closed form: no FKM, no assembly
+//! mode, only the IKM branch of `docs/model.md`.
+//!
+//! With d = IKM_i and f_i the closure equation of chain i, f_i(x, d(x, K), K) = 0 gives the
+//! analytic derivatives dd/dz = -(df_i/dz) / (df_i/dq_i) for z in x = (X, Y, Z, theta) and K.
+//!
+//! The Jacobian is block sparse: the 4 rows of a point touch the shared columns (the selected
+//! parameters and the 6 frame parameters) and their own theta column. Levenberg-Marquardt
+//! eliminates the thetas from the damped normal equations (a Schur complement: a diagonal block
+//! per point), so a step costs O(points x shared^2) and memory O(points x shared). The same
+//! damped system can be solved by faer's sparse Cholesky instead ([`LinearSolver`]), which is
+//! slower (`docs/performance.md`) and kept as an independent check.
+
+use faer::Mat;
+use nalgebra::{Matrix3, Vector3};
+use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose};
+use rayon::prelude::*;
+
+use crate::identifiability::{ColumnInfo, Identifiability, Uncertainty, analyse_factor};
+use crate::identify::{IdentifyOptions, ResidualStats};
+use crate::positions::{FRAME_PARAMETER_NAMES, frame_rotation};
+use crate::solver::{LmReport, Termination};
+use crate::{IdentifyError, ParameterSelection, RigidTransform, register_points};
+
+/// How the damped normal equations of the inverse formulation are solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LinearSolver {
+    /// Eliminate the per-point thetas (a Schur complement) and solve the dense shared block.
+    #[default]
+    Schur,
+    /// faer's sparse Cholesky of the whole damped normal matrix (AMD ordering).
+    SparseCholesky,
+}
+
+/// A measurement left out of the inverse stage, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExcludedRow {
+    /// Row index in the campaign.
+    pub index: usize,
+    /// Its identifier, if the data has one.
+    pub id: Option<String>,
+    /// Why it could not be used.
+    pub reason: String,
+}
+
+/// The outcome of the inverse formulation.
+#[derive(Debug, Clone)]
+pub struct InverseIdentification {
+    /// The starting geometry.
+    pub nominal: Geometry,
+    /// The identified geometry.
+    pub geometry: Geometry,
+    /// The identified parameters.
+    pub selection: ParameterSelection,
+    /// The tracker-to-robot transform: robot point = `frame.apply(tracker point)`.
+    pub frame: RigidTransform,
+    /// Rows used, in order; `poses[j]` and `thetas[j]` belong to `used_rows[j]`.
+    pub used_rows: Vec<usize>,
+    /// Rows left out, with the reason (never dropped silently).
+    pub excluded: Vec<ExcludedRow>,
+    /// The model poses of the used rows: the registered tracker point and its theta.
+    pub poses: Vec<Pose>,
+    /// Arm-weighted joint residuals w_i (q - IKM) (mm) at the start, all chains together.
+    pub before: ResidualStats,
+    /// The same at the solution.
+    pub after: ResidualStats,
+    /// The residuals at the solution, four per used row (mm).
+    pub residuals: Vec<f64>,
+    /// Identifiability of the shared unknowns (selected parameters, then the 6 frame
+    /// parameters) at the start, after eliminating the thetas.
+    pub identifiability_before: Identifiability,
+    /// The same at the solution.
+    pub identifiability_after: Identifiability,
+    /// Standard deviations and correlations of the shared unknowns at the solution.
+    pub uncertainty: Uncertainty,
+    /// The solver's report (its rank is the rank of the reduced system).
+    pub report: LmReport,
+    /// How the damped systems were solved.
+    pub linear_solver: LinearSolver,
+    /// Thetas moved by the global scan after convergence (each move resumes the solve).
+    pub reseated_thetas: usize,
+}
+
+/// Iterations per round of the solve between theta scans.
+const ROUND_ITERATIONS: usize = 25;
+
+/// The theta scan: a step of 1 deg over a full turn, then golden-section refinement.
+const THETA_SCAN_STEPS: usize = 360;
+
+/// Points whose fit is worse than this many times the median point's are scanned.
+const OUTLIER_RATIO: f64 = 25.0;
+
+/// A theta moves only when its fit improves this much: far more than the refinement's
+/// rounding, and enough that a point which already fits is never touched.
+const RESEAT_GAIN: f64 = 0.25;
+
+/// Weights w_i (mm/rad): the nominal arm lengths.
+fn chain_weights(nominal: &Geometry) -> [f64; 4] {
+    std::array::from_fn(|i| nominal.chains[i].arm)
+}
+
+/// Points per parallel task: large enough that a task's private n x n accumulator is cheap
+/// next to its points, small enough that both cores get work at a few thousand points.
+const CHUNK: usize = 256;
+
+/// The problem: fixed data and the current linearisation.
+struct InverseProblem<'a> {
+    base: [f64; PARAMETER_COUNT],
+    selection: &'a ParameterSelection,
+    joints: Vec<Joints>,
+    points: Vec<[f64; 3]>,
+    rotation0: Matrix3<f64>,
+    weights: [f64; 4],
+    /// Shared unknowns: selected parameters then frame (phi, gamma, psi, ox, oy, oz).
+    shared: usize,
+}
+
+/// Everything a Levenberg-Marquardt step needs, accumulated at one iterate.
+struct Normal {
+    /// Shared-shared block of J^T J (shared x shared, row-major, full).
+    hss: Vec<f64>,
+    /// Shared part of J^T r.
+    gs: Vec<f64>,
+    /// Per point: J_s^T j_theta (shared entries each).
+    hst: Vec<f64>,
+    /// Per point: j_theta^T j_theta.
+    htt: Vec<f64>,
+    /// Per point: j_theta^T r.
+    gt: Vec<f64>,
+}
+
+impl Normal {
+    fn new(shared: usize, points: usize) -> Self {
+        Self {
+            hss: vec![0.0; shared * shared],
+            gs: vec![0.0; shared],
+            hst: vec![0.0; shared * points],
+            htt: vec![0.0; points],
+            gt: vec![0.0; points],
+        }
+    }
+}
+
+impl InverseProblem<'_> {
+    fn geometry(&self, x: &[f64]) -> Option<Geometry> {
+        Geometry::from_vector(
+            &self
+                .selection
+                .insert(&self.base, &x[..self.selection.len()]),
+        )
+        .ok()
+    }
+
+    fn frame(&self, x: &[f64]) -> [Matrix3<f64>; 4] {
+        let n = self.selection.len();
+        frame_rotation(x[n], x[n + 1], x[n + 2])
+    }
+
+    fn origin(&self, x: &[f64]) -> Vector3<f64> {
+        let n = self.selection.len();
+        Vector3::new(x[n + 3], x[n + 4], x[n + 5])
+    }
+
+    /// The robot-frame pose of point k under the unknowns x.
+    fn pose(&self, x: &[f64], r: &Matrix3<f64>, origin: &Vector3<f64>, k: usize) -> Pose {
+        let seen = r * (self.rotation0 * Vector3::from(self.points[k])) + origin;
+        Pose::new(seen.x, seen.y, seen.z, x[self.shared + k])
+    }
+
+    /// Residuals into `out` (4 per point); None when some point is unreachable.
+    fn residuals(&self, x: &[f64], out: &mut [f64]) -> Option<()> {
+        let geometry = self.geometry(x)?;
+        let model = geometry.kinematics();
+        let [r, ..] = self.frame(x);
+        let origin = self.origin(x);
+        let ok = out.par_chunks_mut(4 * CHUNK).enumerate().all(|(c, block)| {
+            block.chunks_exact_mut(4).enumerate().all(|(j, res)| {
+                let k = c * CHUNK + j;
+                let Ok(q) = model.ikm(&self.pose(x, &r, &origin, k)) else {
+                    return false;
+                };
+                for i in 0..4 {
+                    res[i] = self.weights[i] * wrap(self.joints[k].0[i] - q.0[i]);
+                }
+                res.iter().all(|v| v.is_finite())
+            })
+        });
+        ok.then_some(())
+    }
+
+    /// The normal equations at x, whose residuals are `residuals`. None when a derivative is
+    /// not finite (a point at a serial singularity of some chain).
+    fn normal_equations(&self, x: &[f64], residuals: &[f64], normal: &mut Normal) -> Option<()> {
+        let geometry = self.geometry(x)?;
+        let model = geometry.kinematics();
+        let frame = self.frame(x);
+        let ns = self.shared;
+        let partials: Option<Vec<(Vec<f64>, Vec<f64>)>> = normal
+            .hst
+            .par_chunks_mut(ns * CHUNK)
+            .zip(normal.htt.par_chunks_mut(CHUNK))
+            .zip(normal.gt.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(c, ((hst, htt), gt))| {
+                let mut hss = vec![0.0; ns * ns];
+                let mut gs = vec![0.0; ns];
+                let mut rows = vec![0.0; 4 * ns];
+                for j in 0..htt.len() {
+                    let k = c * CHUNK + j;
+                    let theta_entries = self.point_jacobian(&model, &frame, x, k, &mut rows)?;
+                    let hst = &mut hst[j * ns..(j + 1) * ns];
+                    hst.fill(0.0);
+                    htt[j] = 0.0;
+                    gt[j] = 0.0;
+                    for i in 0..4 {
+                        let row = &rows[i * ns..(i + 1) * ns];
+                        let theta_entry = theta_entries[i];
+                        let res = residuals[4 * k + i];
+                        for a in 0..ns {
+                            let ra = row[a];
+                            gs[a] += ra * res;
+                            hst[a] += ra * theta_entry;
+                            let line = &mut hss[a * ns..(a + 1) * ns];
+                            for b in a..ns {
+                                line[b] += ra * row[b];
+                            }
+                        }
+                        htt[j] += theta_entry * theta_entry;
+                        gt[j] += theta_entry * res;
+                    }
+                }
+                Some((hss, gs))
+            })
+            .collect();
+        // Summed in chunk order, so the result does not depend on the thread count.
+        normal.hss.fill(0.0);
+        normal.gs.fill(0.0);
+        for (hss, gs) in partials? {
+            for (a, v) in normal.hss.iter_mut().zip(&hss) {
+                *a += v;
+            }
+            for (a, v) in normal.gs.iter_mut().zip(&gs) {
+                *a += v;
+            }
+        }
+        for a in 0..ns {
+            for b in 0..a {
+                normal.hss[a * ns + b] = normal.hss[b * ns + a];
+            }
+        }
+        Some(())
+    }
+}
+
+impl InverseProblem<'_> {
+    /// Sum of squared residuals of point k at plate rotation theta (infinite when unreachable).
+    fn point_cost(
+        &self,
+        model: &par4_model::Kinematics,
+        position: &Vector3<f64>,
+        theta: f64,
+        k: usize,
+    ) -> f64 {
+        match model.ikm(&Pose::new(position.x, position.y, position.z, theta)) {
+            Ok(q) => (0..4)
+                .map(|i| (self.weights[i] * wrap(self.joints[k].0[i] - q.0[i])).powi(2))
+                .sum(),
+            Err(_) => f64::INFINITY,
+        }
+    }
+
+    /// Scans every theta over a full turn at the current K and frame and moves those whose
+    /// best fit is much better than their current one. Returns how many moved.
+    fn reseat_thetas(&self, x: &mut [f64]) -> usize {
+        let Some(geometry) = self.geometry(x) else {
+            return 0;
+        };
+        let model = geometry.kinematics();
+        let [r, ..] = self.frame(x);
+        let origin = self.origin(x);
+        let ns = self.shared;
+        let rotation0 = self.rotation0;
+        let position = |k: usize| r * (rotation0 * Vector3::from(self.points[k])) + origin;
+        let costs: Vec<f64> = (0..self.points.len())
+            .map(|k| self.point_cost(&model, &position(k), x[ns + k], k))
+            .collect();
+        let mut sorted = costs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let floor = OUTLIER_RATIO * sorted[sorted.len() / 2];
+        let moved: Vec<Option<f64>> = (0..self.points.len())
+            .into_par_iter()
+            .with_min_len(64)
+            .map(|k| {
+                let cost = costs[k];
+                // Points that fit like the bulk are where they belong; only misfits are scanned.
+                if !(cost > floor) {
+                    return None;
+                }
+                let position = position(k);
+                let current = x[ns + k];
+                let step = std::f64::consts::TAU / THETA_SCAN_STEPS as f64;
+                let (mut best, mut best_cost) = (current, cost);
+                for s in 0..THETA_SCAN_STEPS {
+                    let theta = -std::f64::consts::PI + s as f64 * step;
+                    let c = self.point_cost(&model, &position, theta, k);
+                    if c < best_cost {
+                        (best, best_cost) = (theta, c);
+                    }
+                }
+                // Golden-section search on the bracket around the best sample.
+                let (mut lo, mut hi) = (best - step, best + step);
+                let g = 0.5 * (5f64.sqrt() - 1.0);
+                for _ in 0..60 {
+                    let (a, b) = (hi - g * (hi - lo), lo + g * (hi - lo));
+                    if self.point_cost(&model, &position, a, k)
+                        < self.point_cost(&model, &position, b, k)
+                    {
+                        hi = b;
+                    } else {
+                        lo = a;
+                    }
+                }
+                let refined = 0.5 * (lo + hi);
+                let refined_cost = self.point_cost(&model, &position, refined, k);
+                if refined_cost < best_cost {
+                    (best, best_cost) = (refined, refined_cost);
+                }
+                (best_cost < RESEAT_GAIN * cost).then_some(best)
+            })
+            .collect();
+        let mut count = 0;
+        for (k, theta) in moved.into_iter().enumerate() {
+            if let Some(theta) = theta {
+                x[ns + k] = theta;
+                count += 1;
+            }
+        }
+        count
+    }
+}
+
+impl InverseProblem<'_> {
+    /// The Jacobian rows of point k: the shared entries of its 4 residuals into `rows`
+    /// (4 x shared, row-major) and the theta entries returned. None when not finite.
+    fn point_jacobian(
+        &self,
+        model: &par4_model::Kinematics,
+        frame: &[Matrix3<f64>; 4],
+        x: &[f64],
+        k: usize,
+        rows: &mut [f64],
+    ) -> Option<[f64; 4]> {
+        let ns = self.shared;
+        let n = self.selection.len();
+        let [r, d_phi, d_gamma, d_psi] = frame;
+        let origin = self.origin(x);
+        let pose = self.pose(x, r, &origin, k);
+        let q = model.ikm(&pose).ok()?;
+        let dfdx = model.closure_jacobian_pose(&pose, &q);
+        let dfdq = model.closure_jacobian_joints(&pose, &q);
+        let dfdk = model.closure_jacobian_geometry(&pose, &q);
+        let m_rot = self.rotation0 * Vector3::from(self.points[k]);
+        let frame_columns = [d_phi * m_rot, d_gamma * m_rot, d_psi * m_rot];
+        let mut theta_entries = [0.0; 4];
+        for i in 0..4 {
+            let row = &mut rows[i * ns..(i + 1) * ns];
+            // dr/dz = -w dq/dz = w (df/dz) / (df/dq).
+            let scale = self.weights[i] / dfdq[i];
+            for (col, &p) in self.selection.indices().iter().enumerate() {
+                row[col] = scale * dfdk[(i, p)];
+            }
+            let dx = [dfdx[(i, 0)], dfdx[(i, 1)], dfdx[(i, 2)]];
+            for (a, v) in frame_columns.iter().enumerate() {
+                row[n + a] = scale * (dx[0] * v.x + dx[1] * v.y + dx[2] * v.z);
+            }
+            // d(R R0 m + o)/do = I.
+            for a in 0..3 {
+                row[n + 3 + a] = scale * dx[a];
+            }
+            theta_entries[i] = scale * dfdx[(i, 3)];
+        }
+        (rows.iter().all(|v| v.is_finite()) && theta_entries.iter().all(|v| v.is_finite()))
+            .then_some(theta_entries)
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    a - TAU * ((a + PI) / TAU).floor()
+}
+
+/// The reduced (thetas eliminated) normal matrix at damping mu, and its right-hand side.
+fn reduce(
+    normal: &Normal,
+    diag_s: &[f64],
+    diag_t: &[f64],
+    mu: f64,
+    reduced: &mut Mat<f64>,
+    rhs: &mut [f64],
+) {
+    let ns = normal.gs.len();
+    let points = normal.htt.len();
+    let partials: Vec<(Vec<f64>, Vec<f64>)> = (0..points.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let mut s = vec![0.0; ns * ns];
+            let mut g = vec![0.0; ns];
+            for k in c * CHUNK..((c + 1) * CHUNK).min(points) {
+                let b = &normal.hst[k * ns..(k + 1) * ns];
+                let inv = 1.0 / (normal.htt[k] + mu * diag_t[k]);
+                for a in 0..ns {
+                    let ba = b[a] * inv;
+                    g[a] += ba * normal.gt[k];
+                    let line = &mut s[a * ns..(a + 1) * ns];
+                    for (l, &bb) in line[a..].iter_mut().zip(&b[a..]) {
+                        *l += ba * bb;
+                    }
+                }
+            }
+            (s, g)
+        })
+        .collect();
+    for a in 0..ns {
+        rhs[a] = -normal.gs[a];
+        for b in 0..ns {
+            reduced[(a, b)] = normal.hss[a * ns + b];
+        }
+        reduced[(a, a)] += mu * diag_s[a];
+    }
+    for (s, g) in &partials {
+        for a in 0..ns {
+            rhs[a] += g[a];
+            for b in a..ns {
+                reduced[(a, b)] -= s[a * ns + b];
+            }
+        }
+    }
+    for a in 0..ns {
+        for b in 0..a {
+            reduced[(a, b)] = reduced[(b, a)];
+        }
+    }
+}
+
+/// Solves the damped system for the full step by the Schur complement. None when the reduced
+/// matrix is not positive definite.
+fn schur_step(
+    normal: &Normal,
+    diag_s: &[f64],
+    diag_t: &[f64],
+    mu: f64,
+    step: &mut [f64],
+) -> Option<()> {
+    let ns = normal.gs.len();
+    let mut reduced = Mat::<f64>::zeros(ns, ns);
+    let mut rhs = vec![0.0; ns];
+    reduce(normal, diag_s, diag_t, mu, &mut reduced, &mut rhs);
+    let llt = reduced.llt(faer::Side::Lower).ok()?;
+    let mut b = Mat::from_fn(ns, 1, |r, _| rhs[r]);
+    faer::linalg::solvers::SolveCore::solve_in_place_with_conj(&llt, faer::Conj::No, b.as_mut());
+    for a in 0..ns {
+        step[a] = b[(a, 0)];
+    }
+    back_substitute(normal, diag_t, mu, step);
+    step.iter().all(|v| v.is_finite()).then_some(())
+}
+
+/// theta_k = -(g_k + b_k . ds) / (d_k + mu D_k).
+fn back_substitute(normal: &Normal, diag_t: &[f64], mu: f64, step: &mut [f64]) {
+    let ns = normal.gs.len();
+    let (shared, thetas) = step.split_at_mut(ns);
+    thetas
+        .par_iter_mut()
+        .enumerate()
+        .with_min_len(CHUNK)
+        .for_each(|(k, t)| {
+            let b = &normal.hst[k * ns..(k + 1) * ns];
+            let coupling: f64 = b.iter().zip(shared.iter()).map(|(x, y)| x * y).sum();
+            *t = -(normal.gt[k] + coupling) / (normal.htt[k] + mu * diag_t[k]);
+        });
+}
+
+/// The damped system by faer's sparse Cholesky of the whole (shared + points) normal matrix.
+struct SparseCholesky {
+    symbolic: faer::sparse::linalg::cholesky::SymbolicCholesky<usize>,
+    /// Upper-triangle pattern, column-major: for column c, rows in `row_idx[col_ptr[c]..]`.
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    values: Vec<f64>,
+    l_values: Vec<f64>,
+    buffer: faer::dyn_stack::MemBuffer,
+}
+
+impl SparseCholesky {
+    /// The pattern: unknowns ordered shared first, then one theta per point. Column j < ns
+    /// holds the dense upper triangle of the shared block; column ns + k holds its coupling to
+    /// every shared unknown and its diagonal.
+    fn new(ns: usize, points: usize) -> Result<Self, IdentifyError> {
+        let n = ns + points;
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for c in 0..n {
+            if c < ns {
+                row_idx.extend(0..=c);
+            } else {
+                row_idx.extend(0..ns);
+                row_idx.push(c);
+            }
+            col_ptr.push(row_idx.len());
+        }
+        let pattern =
+            faer::sparse::SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx);
+        let symbolic = faer::sparse::linalg::cholesky::factorize_symbolic_cholesky(
+            pattern,
+            faer::Side::Upper,
+            faer::sparse::linalg::cholesky::SymmetricOrdering::Amd,
+            Default::default(),
+        )
+        .map_err(|e| IdentifyError::Invalid(format!("sparse Cholesky (symbolic): {e:?}")))?;
+        let par = faer::Par::Seq;
+        let scratch = symbolic
+            .factorize_numeric_llt_scratch::<f64>(par, Default::default())
+            .or(symbolic.solve_in_place_scratch::<f64>(1, par));
+        let l_values = vec![0.0; symbolic.len_val()];
+        let values = vec![0.0; row_idx.len()];
+        Ok(Self {
+            symbolic,
+            col_ptr,
+            row_idx,
+            values,
+            l_values,
+            buffer: faer::dyn_stack::MemBuffer::new(scratch),
+        })
+    }
+
+    fn step(
+        &mut self,
+        normal: &Normal,
+        diag_s: &[f64],
+        diag_t: &[f64],
+        mu: f64,
+        step: &mut [f64],
+    ) -> Option<()> {
+        let ns = normal.gs.len();
+        let points = normal.htt.len();
+        let n = ns + points;
+        for c in 0..n {
+            let range = self.col_ptr[c]..self.col_ptr[c + 1];
+            let values = &mut self.values[range];
+            if c < ns {
+                for r in 0..=c {
+                    values[r] = normal.hss[r * ns + c];
+                }
+                values[c] += mu * diag_s[c];
+            } else {
+                let k = c - ns;
+                values[..ns].copy_from_slice(&normal.hst[k * ns..(k + 1) * ns]);
+                values[ns] = normal.htt[k] + mu * diag_t[k];
+            }
+        }
+        let matrix = faer::sparse::SparseColMatRef::new(
+            faer::sparse::SymbolicSparseColMatRef::new_checked(
+                n,
+                n,
+                &self.col_ptr,
+                None,
+                &self.row_idx,
+            ),
+            &self.values,
+        );
+        let stack = faer::dyn_stack::MemStack::new(&mut self.buffer);
+        let llt = self
+            .symbolic
+            .factorize_numeric_llt::<f64>(
+                &mut self.l_values,
+                matrix,
+                faer::Side::Upper,
+                Default::default(),
+                faer::Par::Seq,
+                stack,
+                Default::default(),
+            )
+            .ok()?;
+        let mut rhs = Mat::from_fn(n, 1, |r, _| {
+            if r < ns {
+                -normal.gs[r]
+            } else {
+                -normal.gt[r - ns]
+            }
+        });
+        let stack = faer::dyn_stack::MemStack::new(&mut self.buffer);
+        llt.solve_in_place_with_conj(faer::Conj::No, rhs.as_mut(), faer::Par::Seq, stack);
+        for (r, s) in step.iter_mut().enumerate() {
+            *s = rhs[(r, 0)];
+        }
+        step.iter().all(|v| v.is_finite()).then_some(())
+    }
+}
+
+/// Identifies K, the tracker frame and the plate rotations from the IKM residuals.
+///
+/// The frame starts from the registration of the measured points onto the nominal FKM
+/// positions, and each theta_k from the nominal FKM. Rows that the nominal cannot assemble, or
+/// whose registered point the nominal IKM cannot reach, are left out and listed in `excluded`.
+pub fn identify_inverse(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    options: &IdentifyOptions,
+    linear_solver: LinearSolver,
+) -> Result<InverseIdentification, IdentifyError> {
+    crate::identify::validate_inputs(joints, points, &[], 0, 0)?;
+    let selection = &options.selection;
+    let n = selection.len();
+    let ns = n + 6;
+    let id_of = |k: usize| ids.get(k).cloned().flatten();
+    let model = nominal.kinematics();
+    let mut excluded = Vec::new();
+    let mut start_poses = Vec::with_capacity(joints.len());
+    let mut rows = Vec::with_capacity(joints.len());
+    for (k, q) in joints.iter().enumerate() {
+        match model.fkm_cold(q) {
+            Ok(p) => {
+                start_poses.push(p);
+                rows.push(k);
+            }
+            Err(e) => excluded.push(ExcludedRow {
+                index: k,
+                id: id_of(k),
+                reason: format!("the nominal FKM fails: {e}"),
+            }),
+        }
+    }
+    if 3 * rows.len() < 6 || rows.len() < 3 {
+        return Err(IdentifyError::Invalid(format!(
+            "only {} of {} measurements can be assembled by the nominal geometry",
+            rows.len(),
+            joints.len()
+        )));
+    }
+    let model_points: Vec<[f64; 3]> = start_poses.iter().map(|p| p.position()).collect();
+    let measured: Vec<[f64; 3]> = rows.iter().map(|&k| points[k]).collect();
+    let registration = register_points(&measured, &model_points)?.transform;
+    // Rows whose registered point the nominal IKM cannot reach have no residual at the start.
+    let mut used = Vec::with_capacity(rows.len());
+    let mut thetas = Vec::with_capacity(rows.len());
+    for (j, &k) in rows.iter().enumerate() {
+        let seen = registration.apply(points[k]);
+        let pose = Pose::new(seen[0], seen[1], seen[2], start_poses[j].theta);
+        match model.ikm(&pose) {
+            Ok(_) => {
+                used.push(k);
+                thetas.push(start_poses[j].theta);
+            }
+            Err(e) => excluded.push(ExcludedRow {
+                index: k,
+                id: id_of(k),
+                reason: format!(
+                    "the registered point is out of reach of the nominal IKM at its nominal theta: {e}"
+                ),
+            }),
+        }
+    }
+    excluded.sort_by_key(|e| e.index);
+    let m = 4 * used.len();
+    if m < ns + used.len() {
+        return Err(IdentifyError::TooFewResiduals {
+            residuals: m,
+            parameters: ns + used.len(),
+        });
+    }
+    let problem = InverseProblem {
+        base: nominal.to_vector(),
+        selection,
+        joints: used.iter().map(|&k| joints[k]).collect(),
+        points: used.iter().map(|&k| points[k]).collect(),
+        rotation0: registration.rotation,
+        weights: chain_weights(nominal),
+        shared: ns,
+    };
+    let t0 = registration.translation;
+    let mut x0 = selection.extract(nominal);
+    x0.extend_from_slice(&[0.0, 0.0, 0.0, t0.x, t0.y, t0.z]);
+    x0.extend_from_slice(&thetas);
+
+    let columns = shared_columns(selection);
+    let mut residuals = vec![0.0; m];
+    problem
+        .residuals(&x0, &mut residuals)
+        .ok_or_else(|| IdentifyError::Invalid("the start cannot be evaluated".into()))?;
+    let before = ResidualStats::of(&residuals);
+    let mut normal = Normal::new(ns, used.len());
+    problem
+        .normal_equations(&x0, &residuals, &mut normal)
+        .ok_or_else(|| {
+            IdentifyError::Invalid("a joint derivative is not finite at the start".into())
+        })?;
+    let identifiability_before =
+        reduced_analysis(&normal, &residuals, &columns, nominal, options).0;
+    identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
+
+    let mut sparse = match linear_solver {
+        LinearSolver::Schur => None,
+        LinearSolver::SparseCholesky => Some(SparseCholesky::new(ns, used.len())?),
+    };
+    let mut solve = |normal: &Normal, ds: &[f64], dt: &[f64], mu: f64, step: &mut [f64]| {
+        match sparse.as_mut() {
+            None => schur_step(normal, ds, dt, mu, step),
+            Some(solver) => solver.step(normal, ds, dt, mu, step),
+        }
+    };
+    // Each theta_k is a one-dimensional unknown with more than one local fit when the geometry
+    // is far off (a +-1 deg error can move theta by 25 deg), and a theta on the wrong one
+    // leaves the solve crawling. So the solve runs in rounds of at most ROUND_ITERATIONS;
+    // between rounds a global scan of the worst-fitting thetas moves those that have a much
+    // better fit elsewhere. The run ends when a round converges and no theta moves.
+    let budget = options.solver.max_iterations.max(1);
+    let mut round_cap = ROUND_ITERATIONS.min(budget);
+    let (mut x, mut report) = levenberg_marquardt_sparse(
+        &problem, x0, residuals, normal, options, round_cap, &mut solve,
+    );
+    let mut reseated_thetas = 0;
+    loop {
+        let remaining = budget.saturating_sub(report.iterations);
+        let changed = problem.reseat_thetas(&mut x);
+        reseated_thetas += changed;
+        let resume = match report.termination {
+            t if t.converged() => changed > 0,
+            Termination::MaxIterations => true,
+            _ => changed > 0,
+        };
+        if !resume || remaining == 0 {
+            if remaining == 0 && !report.termination.converged() {
+                report.termination = Termination::MaxIterations;
+            }
+            break;
+        }
+        round_cap = ROUND_ITERATIONS.min(remaining);
+        let mut residuals = vec![0.0; m];
+        let mut normal = Normal::new(ns, used.len());
+        if problem
+            .residuals(&x, &mut residuals)
+            .and_then(|()| problem.normal_equations(&x, &residuals, &mut normal))
+            .is_none()
+        {
+            break;
+        }
+        let (x_next, next) = levenberg_marquardt_sparse(
+            &problem,
+            x.clone(),
+            residuals,
+            normal,
+            options,
+            round_cap,
+            &mut solve,
+        );
+        report.iterations += next.iterations;
+        report.residual_evaluations += next.residual_evaluations;
+        report.failed_evaluations += next.failed_evaluations;
+        report.rejected_steps += next.rejected_steps;
+        // The first entry repeats the last cost of the previous round.
+        report
+            .cost_history
+            .extend_from_slice(&next.cost_history[1..]);
+        report.termination = next.termination;
+        report.final_sum_of_squares = next.final_sum_of_squares;
+        x = x_next;
+    }
+    let geometry = problem
+        .geometry(&x)
+        .ok_or_else(|| IdentifyError::Invalid("the identified geometry is not valid".into()))?;
+    let mut residuals = vec![0.0; m];
+    let mut normal = Normal::new(ns, used.len());
+    problem
+        .residuals(&x, &mut residuals)
+        .and_then(|()| problem.normal_equations(&x, &residuals, &mut normal))
+        .ok_or_else(|| {
+            IdentifyError::Invalid("the identified geometry cannot be evaluated".into())
+        })?;
+    let (identifiability_after, uncertainty) =
+        reduced_analysis(&normal, &residuals, &columns, &geometry, options);
+    let [r, ..] = problem.frame(&x);
+    let frame = RigidTransform {
+        rotation: r * problem.rotation0,
+        translation: problem.origin(&x),
+    };
+    let poses = (0..used.len())
+        .map(|k| problem.pose(&x, &r, &problem.origin(&x), k))
+        .collect();
+    Ok(InverseIdentification {
+        nominal: *nominal,
+        geometry,
+        selection: selection.clone(),
+        frame,
+        used_rows: used,
+        excluded,
+        poses,
+        before,
+        after: ResidualStats::of(&residuals),
+        residuals,
+        identifiability_before,
+        identifiability_after,
+        uncertainty,
+        report,
+        linear_solver,
+        reseated_thetas,
+    })
+}
+
+fn shared_columns(selection: &ParameterSelection) -> Vec<ColumnInfo> {
+    let mut columns = selection.columns();
+    for (k, name) in FRAME_PARAMETER_NAMES.iter().enumerate() {
+        columns.push(ColumnInfo {
+            name: (*name).to_owned(),
+            kind: if k < 3 {
+                ParameterKind::Angle
+            } else {
+                ParameterKind::Length
+            },
+            geometry_index: None,
+        });
+    }
+    columns
+}
+
+/// Identifiability and uncertainty of the shared unknowns with the thetas eliminated: the
+/// reduced matrix S = H_ss - H_st H_tt^-1 H_ts is the information on the shared unknowns, so
+/// its Cholesky factor plays the part of their Jacobian (same singular values, and
+/// sigma^2 S^-1 is their covariance). The frame columns have no geometric index, so they
+/// take no part in naming the null space.
+fn reduced_analysis(
+    normal: &Normal,
+    residuals: &[f64],
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    options: &IdentifyOptions,
+) -> (Identifiability, Uncertainty) {
+    let ns = normal.gs.len();
+    let points = normal.htt.len();
+    let mut reduced = Mat::<f64>::zeros(ns, ns);
+    let mut rhs = vec![0.0; ns];
+    let zeros = vec![0.0; points.max(ns)];
+    reduce(
+        normal,
+        &zeros[..ns],
+        &zeros[..points],
+        0.0,
+        &mut reduced,
+        &mut rhs,
+    );
+    // A symmetric square root keeps rank-deficient matrices usable (Cholesky would fail).
+    let factor = match reduced.self_adjoint_eigen(faer::Side::Lower) {
+        Ok(evd) => {
+            let u = evd.U();
+            let s = evd.S();
+            Mat::from_fn(ns, ns, |r, c| s[r].max(0.0).sqrt() * u[(c, r)])
+        }
+        Err(_) => Mat::from_fn(ns, ns, |_, _| f64::NAN),
+    };
+    let dof = residuals.len().saturating_sub(ns + points);
+    let rss: f64 = residuals.iter().map(|r| r * r).sum();
+    analyse_factor(
+        factor.as_ref(),
+        rss,
+        dof,
+        columns,
+        geometry,
+        options.rank_rcond,
+    )
+}
+
+/// Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update on the
+/// block-sparse normal equations. `solve(normal, D_shared, D_theta, mu, step)` solves
+/// (J^T J + mu D) step = -J^T r.
+fn levenberg_marquardt_sparse(
+    problem: &InverseProblem<'_>,
+    mut x: Vec<f64>,
+    mut residuals: Vec<f64>,
+    mut normal: Normal,
+    options: &IdentifyOptions,
+    max_iterations: usize,
+    solve: &mut impl FnMut(&Normal, &[f64], &[f64], f64, &mut [f64]) -> Option<()>,
+) -> (Vec<f64>, LmReport) {
+    let opts = &options.solver;
+    let ns = problem.shared;
+    let points = normal.htt.len();
+    let mut ss = sum_of_squares(&residuals);
+    let mut report = LmReport {
+        termination: Termination::NoProgress,
+        iterations: 1,
+        residual_evaluations: 1,
+        failed_evaluations: 0,
+        rejected_steps: 0,
+        cost_history: vec![ss],
+        initial_sum_of_squares: ss,
+        final_sum_of_squares: ss,
+        rank: ns,
+    };
+    // MINPACK's scaling: the largest column norm seen so far, squared.
+    let mut diag_s: Vec<f64> = (0..ns)
+        .map(|a| normal.hss[a * ns + a].max(f64::MIN_POSITIVE))
+        .collect();
+    let mut diag_t: Vec<f64> = normal
+        .htt
+        .iter()
+        .map(|v| v.max(f64::MIN_POSITIVE))
+        .collect();
+    let mut mu = 1e-3;
+    let mut nu = 2.0;
+    let mut step = vec![0.0; ns + points];
+    let mut trial = vec![0.0; ns + points];
+    let mut trial_residuals = vec![0.0; residuals.len()];
+    let mut consecutive_failures = 0usize;
+    loop {
+        if ss == 0.0 {
+            report.termination = Termination::ZeroResidual;
+            break;
+        }
+        let gradient_cosine = (0..ns)
+            .map(|a| normal.gs[a].abs() / (normal.hss[a * ns + a].sqrt() * ss.sqrt()))
+            .chain((0..points).map(|k| normal.gt[k].abs() / (normal.htt[k].sqrt() * ss.sqrt())))
+            .filter(|v| v.is_finite())
+            .fold(0.0_f64, f64::max);
+        if gradient_cosine <= opts.gtol.max(f64::EPSILON) {
+            report.termination = Termination::Gtol;
+            break;
+        }
+        let solved = solve(&normal, &diag_s, &diag_t, mu, &mut step).is_some();
+        let mut accepted = false;
+        if solved {
+            for ((t, xv), s) in trial.iter_mut().zip(&x).zip(&step) {
+                *t = xv + s;
+            }
+            let evaluated = problem.residuals(&trial, &mut trial_residuals).is_some();
+            report.residual_evaluations += 1;
+            let scaled_step = scaled_norm(&step, &diag_s, &diag_t, ns);
+            let scaled_x = scaled_norm(&x, &diag_s, &diag_t, ns);
+            if evaluated {
+                consecutive_failures = 0;
+                let new_ss = sum_of_squares(&trial_residuals);
+                // ||r||^2 - ||r + J s||^2 = -g.s + mu s.D.s, with g = J^T r from the normal
+                // equations (H + mu D) s = -g.
+                let g_dot_s: f64 = (0..ns).map(|a| normal.gs[a] * step[a]).sum::<f64>()
+                    + (0..points)
+                        .map(|k| normal.gt[k] * step[ns + k])
+                        .sum::<f64>();
+                let damp: f64 = (0..ns).map(|a| diag_s[a] * step[a] * step[a]).sum::<f64>()
+                    + (0..points)
+                        .map(|k| diag_t[k] * step[ns + k] * step[ns + k])
+                        .sum::<f64>();
+                let predicted = -g_dot_s + mu * damp;
+                let actual = ss - new_ss;
+                let rho = actual / predicted;
+                if new_ss < ss && rho > 1e-4 {
+                    accepted = true;
+                    std::mem::swap(&mut x, &mut trial);
+                    std::mem::swap(&mut residuals, &mut trial_residuals);
+                    let previous = ss;
+                    ss = new_ss;
+                    report.cost_history.push(ss);
+                    mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                    nu = 2.0;
+                    let ftol_met =
+                        actual <= opts.ftol * previous && predicted <= opts.ftol * previous;
+                    let xtol_met = scaled_step <= opts.xtol * scaled_x;
+                    if ftol_met || xtol_met {
+                        report.termination = match (ftol_met, xtol_met) {
+                            (true, true) => Termination::FtolAndXtol,
+                            (true, false) => Termination::Ftol,
+                            _ => Termination::Xtol,
+                        };
+                        break;
+                    }
+                } else {
+                    report.rejected_steps += 1;
+                    // A step too small to change x cannot make progress.
+                    if scaled_step <= f64::EPSILON * scaled_x {
+                        report.termination = Termination::Xtol;
+                        break;
+                    }
+                }
+            } else {
+                report.failed_evaluations += 1;
+                report.rejected_steps += 1;
+                consecutive_failures += 1;
+            }
+        }
+        if accepted {
+            if report.iterations >= max_iterations {
+                report.termination = Termination::MaxIterations;
+                break;
+            }
+            if problem
+                .normal_equations(&x, &residuals, &mut normal)
+                .is_none()
+            {
+                report.termination = Termination::JacobianEvaluationFailed;
+                break;
+            }
+            report.iterations += 1;
+            for (a, d) in diag_s.iter_mut().enumerate() {
+                *d = d.max(normal.hss[a * ns + a]);
+            }
+            for (d, v) in diag_t.iter_mut().zip(&normal.htt) {
+                *d = d.max(*v);
+            }
+        } else {
+            mu *= nu;
+            nu *= 2.0;
+            if !(mu < 1e30) || consecutive_failures > 50 {
+                report.termination = Termination::NoProgress;
+                break;
+            }
+        }
+    }
+    report.final_sum_of_squares = ss;
+    (x, report)
+}
+
+fn scaled_norm(v: &[f64], diag_s: &[f64], diag_t: &[f64], ns: usize) -> f64 {
+    let shared: f64 = (0..ns).map(|a| diag_s[a] * v[a] * v[a]).sum();
+    let thetas: f64 = diag_t.iter().zip(&v[ns..]).map(|(d, t)| d * t * t).sum();
+    (shared + thetas).sqrt()
+}
+
+/// Compensated (Neumaier) sum of squares, so that tiny decreases near the optimum are seen.
+fn sum_of_squares(values: &[f64]) -> f64 {
+    let (mut sum, mut compensation) = (0.0_f64, 0.0_f64);
+    for v in values {
+        let term = v * v;
+        let t = sum + term;
+        compensation += if sum.abs() >= term {
+            (sum - t) + term
+        } else {
+            (term - t) + sum
+        };
+        sum = t;
+    }
+    sum + compensation
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A problem whose robot-frame points are reachable poses of a perturbed geometry, seen
+    /// through a tracker rotation `rotation0` and the origin `origin`.
+    fn problem_at<'s>(
+        selection: &'s ParameterSelection,
+        perturbation: &[f64],
+        frame: [f64; 6],
+    ) -> (InverseProblem<'s>, Vec<f64>) {
+        let nominal = Geometry::par4_nominal();
+        let mut k = nominal.to_vector();
+        for (j, &i) in selection.indices().iter().enumerate() {
+            k[i] += perturbation[j % perturbation.len()]
+                * if parameter_kind_is_angle(i) {
+                    0.01
+                } else {
+                    1.0
+                };
+        }
+        let geometry = Geometry::from_vector(&k).expect("valid perturbed geometry");
+        let model = geometry.kinematics();
+        let rotation0 = frame_rotation(0.7, -0.2, 0.3)[0];
+        let origin = Vector3::new(frame[3], frame[4], frame[5]);
+        let [r, ..] = frame_rotation(frame[0], frame[1], frame[2]);
+        let poses: Vec<Pose> = (0..6)
+            .map(|j| {
+                let t = j as f64;
+                Pose::from_degrees(
+                    120.0 * (0.9 * t).sin(),
+                    -50.0 + 100.0 * (1.7 * t).cos(),
+                    -430.0 + 60.0 * (0.5 * t).sin(),
+                    20.0 * (1.1 * t).sin(),
+                )
+            })
+            .collect();
+        // Joints of the perturbed geometry, slightly off so that residuals are not zero.
+        let joints: Vec<Joints> = poses
+            .iter()
+            .enumerate()
+            .map(|(j, p)| {
+                let q = model.ikm(p).expect("reachable pose");
+                Joints(std::array::from_fn(|i| {
+                    q.0[i] + 1e-3 * ((j + i) as f64).sin()
+                }))
+            })
+            .collect();
+        // m = R0^T R^T (p - o): the tracker point that the frame maps onto the pose.
+        let points: Vec<[f64; 3]> = poses
+            .iter()
+            .map(|p| {
+                let m = rotation0.transpose()
+                    * (r.transpose() * (Vector3::from(p.position()) - origin));
+                [m.x, m.y, m.z]
+            })
+            .collect();
+        let mut x = selection.extract(&geometry);
+        x.extend_from_slice(&frame);
+        x.extend(poses.iter().map(|p| p.theta));
+        let problem = InverseProblem {
+            base: nominal.to_vector(),
+            selection,
+            joints,
+            points,
+            rotation0,
+            weights: chain_weights(&nominal),
+            shared: selection.len() + 6,
+        };
+        (problem, x)
+    }
+
+    fn parameter_kind_is_angle(i: usize) -> bool {
+        par4_model::parameter_kind(i) == ParameterKind::Angle
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// The analytic rows of every point match central differences of the residuals, for
+        /// every shared unknown and every theta.
+        #[test]
+        fn jacobian_matches_central_differences(
+            perturbation in prop::collection::vec(-2.0..2.0_f64, 29),
+            angles in prop::array::uniform3(-0.05..0.05_f64),
+            origin in prop::array::uniform3(-3.0..3.0_f64),
+            all_parameters in any::<bool>(),
+        ) {
+            let selection = if all_parameters {
+                ParameterSelection::all()
+            } else {
+                ParameterSelection::paper_default()
+            };
+            let frame = [angles[0], angles[1], angles[2], origin[0], origin[1], origin[2]];
+            let (problem, x) = problem_at(&selection, &perturbation, frame);
+            let ns = problem.shared;
+            let points = problem.points.len();
+            let geometry = problem.geometry(&x).expect("geometry");
+            let model = geometry.kinematics();
+            let rotations = problem.frame(&x);
+            let mut rows = vec![0.0; 4 * ns];
+            let mut plus = vec![0.0; 4 * points];
+            let mut minus = vec![0.0; 4 * points];
+            for k in 0..points {
+                let thetas = problem
+                    .point_jacobian(&model, &rotations, &x, k, &mut rows)
+                    .expect("finite Jacobian");
+                for column in 0..ns + points {
+                    // Only the point's own theta column is nonzero among the thetas.
+                    if column >= ns && column != ns + k {
+                        continue;
+                    }
+                    let h = 1e-6 * x[column].abs().max(1.0);
+                    let mut xp = x.clone();
+                    xp[column] += h;
+                    let mut xm = x.clone();
+                    xm[column] -= h;
+                    problem.residuals(&xp, &mut plus).expect("residuals at x + h");
+                    problem.residuals(&xm, &mut minus).expect("residuals at x - h");
+                    for i in 0..4 {
+                        let numeric = (plus[4 * k + i] - minus[4 * k + i]) / (2.0 * h);
+                        let analytic = if column < ns { rows[i * ns + column] } else { thetas[i] };
+                        prop_assert!(
+                            (numeric - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
+                            "point {k}, chain {i}, column {column}: analytic {analytic}, numeric {numeric}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The two linear solvers give the same step on the same damped system.
+    #[test]
+    fn schur_and_sparse_cholesky_steps_agree() {
+        let selection = ParameterSelection::paper_default();
+        let (problem, x) = problem_at(
+            &selection,
+            &[0.5, -1.0, 1.5],
+            [0.01, -0.02, 0.03, 1.0, -2.0, 0.5],
+        );
+        let ns = problem.shared;
+        let points = problem.points.len();
+        let mut residuals = vec![0.0; 4 * points];
+        problem.residuals(&x, &mut residuals).expect("residuals");
+        let mut normal = Normal::new(ns, points);
+        problem
+            .normal_equations(&x, &residuals, &mut normal)
+            .expect("normal equations");
+        let diag_s: Vec<f64> = (0..ns).map(|a| normal.hss[a * ns + a]).collect();
+        let diag_t = normal.htt.clone();
+        let mut sparse = SparseCholesky::new(ns, points).expect("symbolic");
+        for mu in [1e-6, 1e-3, 1.0] {
+            let mut a = vec![0.0; ns + points];
+            let mut b = vec![0.0; ns + points];
+            schur_step(&normal, &diag_s, &diag_t, mu, &mut a).expect("Schur step");
+            sparse
+                .step(&normal, &diag_s, &diag_t, mu, &mut b)
+                .expect("sparse step");
+            let scale = a.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            for (u, v) in a.iter().zip(&b) {
+                assert!((u - v).abs() <= 1e-7 * scale, "mu {mu}: {u} vs {v}");
+            }
+        }
+    }
+}

@@ -1,0 +1,245 @@
+//! The inverse (IKM-residual) formulation: exact recovery by both linear solvers, agreement
+//! with the distance formulation, noisy campaigns within their predicted uncertainty, far
+//! starts of the two-stage pipeline, excluded rows and refused selections.
+
+mod common;
+
+use par4_identify::{
+    IdentifyError, IdentifyOptions, LinearSolver, PairSelection, ParameterSelection, Start,
+    identify_distances, identify_inverse,
+};
+use par4_model::{Geometry, ParameterKind, parameter_kind};
+
+fn worst_errors(found: &Geometry, truth: &Geometry, selection: &ParameterSelection) -> (f64, f64) {
+    let (a, b) = (found.to_vector(), truth.to_vector());
+    let (mut mm, mut deg) = (0.0_f64, 0.0_f64);
+    for &i in selection.indices() {
+        let e = (a[i] - b[i]).abs();
+        match parameter_kind(i) {
+            ParameterKind::Length => mm = mm.max(e),
+            ParameterKind::Angle => deg = deg.max(e.to_degrees()),
+        }
+    }
+    (mm, deg)
+}
+
+fn nominal() -> Geometry {
+    Geometry::par4_nominal()
+}
+
+#[test]
+fn noise_free_campaign_is_recovered_exactly_by_both_linear_solvers() {
+    let mut rng = common::rng(7);
+    let truth = common::random_truth(&mut rng, 4.0, 0.5);
+    let c = common::campaign(&mut rng, truth, 120, 0.0);
+    let options = IdentifyOptions::default();
+    let mut found = Vec::new();
+    for solver in [LinearSolver::Schur, LinearSolver::SparseCholesky] {
+        let r = identify_inverse(&nominal(), &c.joints, &c.points, &[], &options, solver)
+            .expect("identification");
+        let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
+        println!(
+            "{solver:?}: {} in {} iterations, rms {:.3e} -> {:.3e} mm, worst {mm:.3e} mm {deg:.3e} deg",
+            r.report.termination, r.report.iterations, r.before.rms_mm, r.after.rms_mm
+        );
+        assert!(r.report.termination.converged(), "{:?}", r.report);
+        assert!(r.excluded.is_empty());
+        assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm, {deg} deg");
+        // The frame is the inverse of the simulated robot-to-tracker transform.
+        let expected = c.frame.inverse();
+        let rotation_error = (r.frame.rotation - expected.rotation).abs().max();
+        let translation_error = (r.frame.translation - expected.translation).abs().max();
+        assert!(
+            rotation_error < 1e-9 && translation_error < 1e-6,
+            "frame off by {rotation_error:e} (rotation), {translation_error:e} mm"
+        );
+        found.push(r.geometry.to_vector());
+    }
+    let spread = found[0]
+        .iter()
+        .zip(&found[1])
+        .fold(0.0_f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(spread < 1e-8, "the two linear solvers differ by {spread:e}");
+}
+
+#[test]
+fn both_formulations_recover_the_same_truth_without_noise() {
+    for seed in [11, 12, 13] {
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 5.0, 0.5);
+        let c = common::campaign(&mut rng, truth, 120, 0.0);
+        let pairs = PairSelection::Consecutive.pairs(c.joints.len()).unwrap();
+        let options = IdentifyOptions {
+            start: Start::Nominal,
+            ..IdentifyOptions::default()
+        };
+        let distance =
+            identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options).unwrap();
+        let inverse = identify_inverse(
+            &nominal(),
+            &c.joints,
+            &c.points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        )
+        .unwrap();
+        let (d_mm, d_deg) = worst_errors(&distance.geometry, &truth, &options.selection);
+        let (i_mm, i_deg) = worst_errors(&inverse.geometry, &truth, &options.selection);
+        println!(
+            "seed {seed}: distances {d_mm:.2e} mm {d_deg:.2e} deg, inverse {i_mm:.2e} mm {i_deg:.2e} deg"
+        );
+        assert!(distance.report.termination.converged() && inverse.report.termination.converged());
+        assert!(d_mm < 1e-6 && d_deg < 1e-6 && i_mm < 1e-6 && i_deg < 1e-6);
+        let (both_mm, both_deg) =
+            worst_errors(&distance.geometry, &inverse.geometry, &options.selection);
+        assert!(both_mm < 1e-6 && both_deg < 1e-6);
+    }
+}
+
+/// With noise, each formulation lands within its own predicted uncertainty of the truth: every
+/// parameter error is below 5 of the standard deviations the identification reports.
+#[test]
+fn noisy_campaigns_land_within_their_predicted_uncertainty() {
+    let sigma = 0.01;
+    let mut worst_ratio = [0.0_f64; 2];
+    for seed in 200..210 {
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 5.0, 0.5);
+        let c = common::campaign(&mut rng, truth, 120, sigma);
+        let pairs = PairSelection::Consecutive.pairs(c.joints.len()).unwrap();
+        let options = IdentifyOptions::default();
+        let distance =
+            identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options).unwrap();
+        let inverse = identify_inverse(
+            &nominal(),
+            &c.joints,
+            &c.points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        )
+        .unwrap();
+        for (f, (geometry, std)) in [
+            (distance.geometry, &distance.uncertainty.std),
+            (inverse.geometry, &inverse.uncertainty.std),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let (a, b) = (geometry.to_vector(), truth.to_vector());
+            for (j, &i) in options.selection.indices().iter().enumerate() {
+                let ratio = (a[i] - b[i]).abs() / std[j];
+                assert!(
+                    ratio.is_finite(),
+                    "seed {seed}: no uncertainty for column {j}"
+                );
+                worst_ratio[f] = worst_ratio[f].max(ratio);
+                assert!(
+                    ratio < 5.0,
+                    "seed {seed}, formulation {f}, parameter {i}: error {:e} is {ratio:.1} std",
+                    a[i] - b[i]
+                );
+            }
+        }
+        // The joint residuals are arm-weighted joint errors, so with exact joints they are at
+        // the tracker noise (about sigma per coordinate along each arm's sensitive direction).
+        assert!(inverse.after.rms_mm < 3.0 * sigma, "{:?}", inverse.after);
+    }
+    println!(
+        "largest error / predicted std: distances {:.2}, inverse {:.2}",
+        worst_ratio[0], worst_ratio[1]
+    );
+}
+
+/// The acceptance test of the two-stage pipeline: 100 % convergence to within the noise level
+/// from nominal-to-truth errors of up to +-8 mm / +-1 deg, over 50 seeded campaigns.
+#[test]
+fn two_stage_pipeline_converges_from_far_starts() {
+    let sigma = 0.015 / 3f64.sqrt();
+    let options = IdentifyOptions::default();
+    assert_eq!(options.start, Start::Inverse);
+    let pairs = PairSelection::Consecutive.pairs(120).unwrap();
+    let mut worst_rms = 0.0_f64;
+    for seed in 0..50 {
+        let mut rng = common::rng(70_000 + seed);
+        let truth = common::random_truth(&mut rng, 8.0, 1.0);
+        let c = common::campaign(&mut rng, truth, 120, sigma);
+        let r = identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let stage = r.inverse_stage.as_ref().expect("two stages");
+        assert!(
+            stage.not_used.is_none(),
+            "seed {seed}: {:?}",
+            stage.not_used
+        );
+        assert!(
+            r.report.termination.converged(),
+            "seed {seed}: {}",
+            r.report.termination
+        );
+        // The rms of a distance between two noisy points is sigma sqrt(2) per axis pair;
+        // a local minimum leaves a tenth of a millimetre or more.
+        assert!(
+            r.after.rms_mm < 2.0 * sigma * 2f64.sqrt(),
+            "seed {seed}: rms {} mm",
+            r.after.rms_mm
+        );
+        let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
+        assert!(
+            mm < 0.5 && deg < 0.05,
+            "seed {seed}: {mm} mm, {deg} deg from the truth"
+        );
+        worst_rms = worst_rms.max(r.after.rms_mm);
+    }
+    println!("50 of 50 converged; worst rms {worst_rms:.4} mm");
+}
+
+#[test]
+fn rows_out_of_reach_are_excluded_and_named() {
+    let mut rng = common::rng(31);
+    let truth = common::random_truth(&mut rng, 2.0, 0.2);
+    let mut c = common::campaign(&mut rng, truth, 60, 0.0);
+    // A gross tracker blunder: the point is a metre away, beyond every arm's reach.
+    c.points[17][2] += 1000.0;
+    let ids: Vec<Option<String>> = (0..c.joints.len()).map(|k| Some(format!("P{k}"))).collect();
+    let r = identify_inverse(
+        &nominal(),
+        &c.joints,
+        &c.points,
+        &ids,
+        &IdentifyOptions::default(),
+        LinearSolver::Schur,
+    )
+    .expect("identification");
+    assert_eq!(r.excluded.len(), 1, "{:?}", r.excluded);
+    assert_eq!(r.excluded[0].index, 17);
+    assert_eq!(r.excluded[0].id.as_deref(), Some("P17"));
+    assert!(!r.used_rows.contains(&17));
+    assert_eq!(r.used_rows.len(), 59);
+}
+
+#[test]
+fn rank_deficient_selection_is_refused_with_the_rigid_motions_named() {
+    let mut rng = common::rng(41);
+    let truth = common::random_truth(&mut rng, 2.0, 0.2);
+    let c = common::campaign(&mut rng, truth, 60, 0.0);
+    let options = IdentifyOptions {
+        selection: ParameterSelection::all(),
+        ..IdentifyOptions::default()
+    };
+    match identify_inverse(
+        &nominal(),
+        &c.joints,
+        &c.points,
+        &[],
+        &options,
+        LinearSolver::Schur,
+    ) {
+        Err(IdentifyError::RankDeficient { rank, .. }) => {
+            // 29 parameters and 6 frame unknowns, less the 4 base motions the frame absorbs.
+            assert_eq!(rank, 31);
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}
