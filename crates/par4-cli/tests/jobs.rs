@@ -311,6 +311,9 @@ fn ikm_mode_and_two_stage_start_are_reported() {
         "joint residuals {before} -> {after} mm"
     );
     assert_eq!(summary["excluded_rows"].as_array().map(Vec::len), Some(0));
+    let report = fs::read_to_string(dir.path().join("ikm/report.md")).unwrap();
+    assert!(report.contains("Inverse formulation") && report.contains("tracker to robot"));
+    assert!(report.contains("Every row was used."), "{report}");
 
     let run = par4_in(dir.path(), &["-q", "run", "two.toml"]);
     assert_eq!(run.code, Some(0), "{}", run.stderr);
@@ -319,6 +322,12 @@ fn ikm_mode_and_two_stage_start_are_reported() {
             .unwrap();
     assert!(summary["inverse_stage"]["not_used"].is_null(), "{summary}");
     assert!(summary["inverse_stage"]["iterations"].as_u64().unwrap() > 0);
+    let report = fs::read_to_string(dir.path().join("two/report.md")).unwrap();
+    assert!(
+        report.contains("First stage: inverse formulation")
+            && report.contains("used as the start | yes"),
+        "{report}"
+    );
 
     let run = par4_in(dir.path(), &["check", "bad.toml"]);
     assert_eq!(run.code, Some(1), "{}", run.stderr);

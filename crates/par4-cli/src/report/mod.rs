@@ -5,7 +5,10 @@ mod figures;
 
 use std::fmt::Write as _;
 
-use par4_identify::{Identification, Measurements as Data, PositionIdentification};
+use par4_identify::{
+    ExcludedRow, Identification, InverseIdentification, Measurements as Data,
+    PositionIdentification,
+};
 
 use crate::job::IdentifyJob;
 use crate::run::identify::estimates;
@@ -80,12 +83,34 @@ pub struct IdentifyReport<'a> {
     pub data: &'a Data,
     /// The frame, for position-based identification.
     pub frame: Option<&'a PositionIdentification>,
+    /// The inverse formulation, for `mode = "ikm"`.
+    pub inverse: Option<&'a InverseIdentification>,
     /// The job.
     pub job: &'a IdentifyJob,
     /// The name of the parameter file written.
     pub params_name: &'a str,
     /// The figures, as from [`identify_figures`].
     pub figures: &'a [(String, String)],
+}
+
+/// The rows a formulation left out, one line each: never dropped silently.
+fn excluded_rows(s: &mut String, rows: &[ExcludedRow]) {
+    if rows.is_empty() {
+        let _ = writeln!(s, "\nEvery row was used.");
+        return;
+    }
+    let _ = writeln!(s, "\n{} rows were left out:\n", rows.len());
+    for row in rows {
+        let _ = writeln!(
+            s,
+            "- row {}{}: {}",
+            row.index + 1,
+            row.id
+                .as_ref()
+                .map_or(String::new(), |id| format!(" ({id})")),
+            row.reason
+        );
+    }
 }
 
 fn fmt_g(v: f64) -> String {
@@ -165,6 +190,67 @@ impl IdentifyReport<'_> {
             .collect();
         let _ = writeln!(s, "\nCost history: {}", history.join(", "));
         sections.push(("Solver".to_owned(), s));
+
+        if let Some(stage) = &r.inverse_stage {
+            let mut s = String::new();
+            let _ = writeln!(
+                s,
+                "The distance solve started from the estimate of the inverse (IKM-residual) \
+                 formulation, whose residuals are arm-weighted joint errors."
+            );
+            let _ = writeln!(s, "\n| | |\n| --- | --- |");
+            let _ = writeln!(s, "| termination | {} |", stage.termination.describe());
+            let _ = writeln!(s, "| iterations | {} |", stage.iterations);
+            let _ = writeln!(
+                s,
+                "| joint residuals (mm at the arm tip), rms / max | {:.4} / {:.4} before, {:.5} / {:.5} after |",
+                stage.before.rms_mm, stage.before.max_mm, stage.after.rms_mm, stage.after.max_mm
+            );
+            let _ = writeln!(
+                s,
+                "| used as the start | {} |",
+                stage
+                    .not_used
+                    .as_ref()
+                    .map_or("yes".to_owned(), |why| format!(
+                        "no, the nominal was: {why}"
+                    ))
+            );
+            excluded_rows(&mut s, &stage.excluded);
+            sections.push(("First stage: inverse formulation".to_owned(), s));
+        }
+        if let Some(inverse) = self.inverse {
+            let mut s = String::new();
+            let (phi, gamma, psi) = inverse.frame.euler_zyx();
+            let t = inverse.frame.translation;
+            let _ = writeln!(s, "| | |\n| --- | --- |");
+            let _ = writeln!(
+                s,
+                "| joint residuals (mm at the arm tip), rms / max | {:.4} / {:.4} before, {:.5} / {:.5} after |",
+                inverse.before.rms_mm,
+                inverse.before.max_mm,
+                inverse.after.rms_mm,
+                inverse.after.max_mm
+            );
+            let _ = writeln!(
+                s,
+                "| tracker to robot | phi {:.6} deg, gamma {:.6} deg, psi {:.6} deg, origin ({:.4}, {:.4}, {:.4}) mm |",
+                phi.to_degrees(),
+                gamma.to_degrees(),
+                psi.to_degrees(),
+                t.x,
+                t.y,
+                t.z
+            );
+            let _ = writeln!(
+                s,
+                "| plate rotations moved by the global scan | {} |",
+                inverse.reseated_thetas
+            );
+            let _ = writeln!(s, "| rows used | {} |", inverse.used_rows.len());
+            excluded_rows(&mut s, &inverse.excluded);
+            sections.push(("Inverse formulation".to_owned(), s));
+        }
 
         let mut s = String::new();
         let _ = writeln!(

@@ -155,6 +155,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         result: &result,
         data: &data,
         frame: frame.as_ref(),
+        inverse: inverse.as_ref(),
         job,
         params_name,
         figures: &figures,
