@@ -17,6 +17,16 @@
 //!   each point's assembly mode tracked, with [`Identifiability`] (SVD of the column-scaled
 //!   Jacobian, null space in named parameters) and [`Uncertainty`] (sigma^2 (J^T J)^-1,
 //!   correlations) before and after;
+//!   By default ([`Start::Inverse`]) the distance solve starts from the estimate of the
+//!   inverse formulation below (two stages); with `pairs` large it accumulates J^T J and J^T r
+//!   pair by pair ([`DistanceSolver`], [`StreamedDistanceProblem`]) instead of storing J;
+//! - [`identify_inverse`]: the inverse (IKM-residual) formulation,
+//!   r_{4k+i} = l_i (q_{i,k} - IKM_i(T m_k, theta_k; K)), with the tracker-to-robot transform T
+//!   and one plate rotation theta_k per point as unknowns, and
+//!   dIKM_i/dz = -(df_i/dz) / (df_i/dq_i) from the closure equation. Its normal equations are
+//!   block sparse (each point touches the shared columns and its own theta), so
+//!   Levenberg-Marquardt eliminates the thetas by a Schur complement ([`LinearSolver`]):
+//!   linear in the number of points. [`identify_ikm`] adds the campaign's distance statistics;
 //! - [`identify_positions`]: the measured positions with the tracker frame (eq. 22-25) as six
 //!   more unknowns; [`register_points`] is the closed-form Kabsch registration;
 //! - [`read_measurements`], [`read_tracker_export`], [`read_joint_log`], [`join_by_name`],

@@ -28,7 +28,7 @@ impl ParameterSelection {
         }
     }
 
-    /// All 29 parameters (rank deficient for distance data: see [`crate::identifiability`]).
+    /// All 29 parameters (rank deficient for distance data: see [`crate::Identifiability`]).
     pub fn all() -> Self {
         Self {
             indices: (0..PARAMETER_COUNT).collect(),
