@@ -376,22 +376,25 @@ fn uncertainty_from(
     uncertainty_from_rss(svd, n, rss, m.saturating_sub(n), rcond)
 }
 
-/// Identifiability and uncertainty from a square factor F with F^T F the information matrix
-/// of the unknowns (e.g. after eliminating nuisance unknowns), the residual sum of squares and
-/// the degrees of freedom, which the factor's shape cannot tell.
-pub(crate) fn analyse_factor(
-    factor: MatRef<'_, f64>,
-    rss: f64,
+/// Identifiability and uncertainty from an information matrix `J^T J` of the unknowns that
+/// is not the Gram matrix of an m-row Jacobian alone: e.g. the Schur complement left after
+/// eliminating nuisance unknowns. `residual_count` sets the rounding level (as in
+/// [`analyse_identifiability_normal`]), and the degrees of freedom are given, because the
+/// eliminated unknowns take some.
+pub(crate) fn analyse_information(
+    information: MatRef<'_, f64>,
+    residual_count: usize,
+    sum_of_squares: f64,
     degrees_of_freedom: usize,
     columns: &[ColumnInfo],
     geometry: &Geometry,
     rcond: f64,
 ) -> (Identifiability, Uncertainty) {
-    let svd = scaled_svd(factor);
-    let n = factor.ncols();
+    let n = information.ncols();
+    let svd = normal_svd(information, residual_count);
     (
         identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
-        uncertainty_from_rss(svd.as_ref(), n, rss, degrees_of_freedom, rcond),
+        uncertainty_from_rss(svd.as_ref(), n, sum_of_squares, degrees_of_freedom, rcond),
     )
 }
 

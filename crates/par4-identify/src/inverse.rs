@@ -27,7 +27,7 @@ use nalgebra::{Matrix3, Vector3};
 use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose};
 use rayon::prelude::*;
 
-use crate::identifiability::{ColumnInfo, Identifiability, Uncertainty, analyse_factor};
+use crate::identifiability::{ColumnInfo, Identifiability, Uncertainty, analyse_information};
 use crate::identify::{IdentifyOptions, ResidualStats};
 use crate::positions::{FRAME_PARAMETER_NAMES, frame_rotation};
 use crate::solver::{LmReport, Termination};
@@ -213,10 +213,14 @@ impl InverseProblem<'_> {
             .zip(normal.gt.par_chunks_mut(CHUNK))
             .enumerate()
             .map(|(c, ((hst, htt), gt))| {
-                let mut hss = vec![0.0; ns * ns];
-                let mut gs = vec![0.0; ns];
+                let len = htt.len();
+                // The chunk's shared Jacobian block and residuals, so that its share of J^T J
+                // is one matrix product (the rank-one updates it replaces were most of the
+                // time of an iteration).
+                let mut block = Mat::<f64>::zeros(4 * len, ns);
+                let mut block_residuals = Mat::<f64>::zeros(4 * len, 1);
                 let mut rows = vec![0.0; 4 * ns];
-                for j in 0..htt.len() {
+                for j in 0..len {
                     let k = c * CHUNK + j;
                     let theta_entries = self.point_jacobian(&model, &frame, x, k, &mut rows)?;
                     let hst = &mut hst[j * ns..(j + 1) * ns];
@@ -227,19 +231,35 @@ impl InverseProblem<'_> {
                         let row = &rows[i * ns..(i + 1) * ns];
                         let theta_entry = theta_entries[i];
                         let res = residuals[4 * k + i];
-                        for a in 0..ns {
-                            let ra = row[a];
-                            gs[a] += ra * res;
+                        for (a, &ra) in row.iter().enumerate() {
+                            block[(4 * j + i, a)] = ra;
                             hst[a] += ra * theta_entry;
-                            let line = &mut hss[a * ns..(a + 1) * ns];
-                            for b in a..ns {
-                                line[b] += ra * row[b];
-                            }
                         }
+                        block_residuals[(4 * j + i, 0)] = res;
                         htt[j] += theta_entry * theta_entry;
                         gt[j] += theta_entry * res;
                     }
                 }
+                let mut hss = Mat::<f64>::zeros(ns, ns);
+                faer::linalg::matmul::matmul(
+                    hss.as_mut(),
+                    faer::Accum::Replace,
+                    block.transpose(),
+                    block.as_ref(),
+                    1.0,
+                    faer::Par::Seq,
+                );
+                let mut gs = Mat::<f64>::zeros(ns, 1);
+                faer::linalg::matmul::matmul(
+                    gs.as_mut(),
+                    faer::Accum::Replace,
+                    block.transpose(),
+                    block_residuals.as_ref(),
+                    1.0,
+                    faer::Par::Seq,
+                );
+                let hss: Vec<f64> = (0..ns * ns).map(|e| hss[(e / ns, e % ns)]).collect();
+                let gs: Vec<f64> = (0..ns).map(|a| gs[(a, 0)]).collect();
                 Some((hss, gs))
             })
             .collect();
@@ -252,11 +272,6 @@ impl InverseProblem<'_> {
             }
             for (a, v) in normal.gs.iter_mut().zip(&gs) {
                 *a += v;
-            }
-        }
-        for a in 0..ns {
-            for b in 0..a {
-                normal.hss[a * ns + b] = normal.hss[b * ns + a];
             }
         }
         Some(())
@@ -837,9 +852,10 @@ fn shared_columns(selection: &ParameterSelection) -> Vec<ColumnInfo> {
 }
 
 /// Identifiability and uncertainty of the shared unknowns with the thetas eliminated: the
-/// reduced matrix S = H_ss - H_st H_tt^-1 H_ts is the information on the shared unknowns, so
-/// its Cholesky factor plays the part of their Jacobian (same singular values, and
-/// sigma^2 S^-1 is their covariance). The frame columns have no geometric index, so they
+/// reduced matrix S = H_ss - H_st H_tt^-1 H_ts is the information on the shared unknowns
+/// (sigma^2 S^-1 is their covariance), analysed like a Gram matrix: eigenvalues at the rounding
+/// level of the product count as zero, since their square roots (about sqrt(eps) of the
+/// largest singular value) would pass any singular-value threshold. The frame columns have no geometric index, so they
 /// take no part in naming the null space.
 fn reduced_analysis(
     normal: &Normal,
@@ -861,19 +877,11 @@ fn reduced_analysis(
         &mut reduced,
         &mut rhs,
     );
-    // A symmetric square root keeps rank-deficient matrices usable (Cholesky would fail).
-    let factor = match reduced.self_adjoint_eigen(faer::Side::Lower) {
-        Ok(evd) => {
-            let u = evd.U();
-            let s = evd.S();
-            Mat::from_fn(ns, ns, |r, c| s[r].max(0.0).sqrt() * u[(c, r)])
-        }
-        Err(_) => Mat::from_fn(ns, ns, |_, _| f64::NAN),
-    };
     let dof = residuals.len().saturating_sub(ns + points);
     let rss: f64 = residuals.iter().map(|r| r * r).sum();
-    analyse_factor(
-        factor.as_ref(),
+    analyse_information(
+        reduced.as_ref(),
+        residuals.len(),
         rss,
         dof,
         columns,

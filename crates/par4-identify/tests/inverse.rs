@@ -221,25 +221,33 @@ fn rows_out_of_reach_are_excluded_and_named() {
 
 #[test]
 fn rank_deficient_selection_is_refused_with_the_rigid_motions_named() {
-    let mut rng = common::rng(41);
-    let truth = common::random_truth(&mut rng, 2.0, 0.2);
-    let c = common::campaign(&mut rng, truth, 60, 0.0);
-    let options = IdentifyOptions {
-        selection: ParameterSelection::all(),
-        ..IdentifyOptions::default()
-    };
-    match identify_inverse(
-        &nominal(),
-        &c.joints,
-        &c.points,
-        &[],
-        &options,
-        LinearSolver::Schur,
-    ) {
-        Err(IdentifyError::RankDeficient { rank, .. }) => {
-            // 29 parameters and 6 frame unknowns, less the 4 base motions the frame absorbs.
-            assert_eq!(rank, 31);
+    for seed in [41, 42, 43] {
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 2.0, 0.2);
+        let c = common::campaign(&mut rng, truth, 60, 0.0);
+        let options = IdentifyOptions {
+            selection: ParameterSelection::all(),
+            ..IdentifyOptions::default()
+        };
+        match identify_inverse(
+            &nominal(),
+            &c.joints,
+            &c.points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        ) {
+            Err(IdentifyError::RankDeficient {
+                rank, combinations, ..
+            }) => {
+                // 29 parameters and 6 frame unknowns, less the 4 base motions the frame absorbs.
+                assert_eq!(rank, 31, "seed {seed}");
+                assert!(
+                    combinations.contains("xp0 + xp1 + xp2 + xp3"),
+                    "seed {seed}: {combinations}"
+                );
+            }
+            other => panic!("seed {seed}: expected a refusal, got {other:?}"),
         }
-        other => panic!("expected a refusal, got {other:?}"),
     }
 }
