@@ -427,31 +427,15 @@ fn inverse_start(
         ));
         return (None, stage);
     }
-    let model = inverse.geometry.kinematics();
-    let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
-    for (j, &k) in inverse.used_rows.iter().enumerate() {
-        guesses[k] = Some(inverse.poses[j]);
-    }
-    let mut poses = Vec::with_capacity(joints.len());
-    for (k, q) in joints.iter().enumerate() {
-        let found = match guesses[k] {
-            Some(guess) => model.fkm(q, &guess),
-            None => model.fkm_cold(q),
-        };
-        match found {
-            Ok(pose) => poses.push(pose),
-            Err(e) => {
-                stage.not_used = Some(format!(
-                    "row {k}{} cannot be assembled by the inverse stage's geometry: {e}",
-                    ids.get(k)
-                        .cloned()
-                        .flatten()
-                        .map_or(String::new(), |id| format!(" ({id})"))
-                ));
-                return (None, stage);
-            }
+    let poses = match inverse.assemble(joints, ids) {
+        Ok(poses) => poses,
+        Err(e) => {
+            stage.not_used = Some(format!(
+                "the inverse stage's geometry cannot assemble every row: {e}"
+            ));
+            return (None, stage);
         }
-    }
+    };
     (Some((inverse.geometry, poses)), stage)
 }
 
@@ -588,24 +572,7 @@ pub fn identify_ikm(
         crate::LinearSolver::Schur,
     )?;
     let before_poses = cold_poses(nominal, joints, ids)?;
-    let model = inverse.geometry.kinematics();
-    let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
-    for (j, &k) in inverse.used_rows.iter().enumerate() {
-        guesses[k] = Some(inverse.poses[j]);
-    }
-    let poses = joints
-        .iter()
-        .enumerate()
-        .map(|(k, q)| {
-            guesses[k]
-                .map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess))
-                .map_err(|source| IdentifyError::Model {
-                    index: k,
-                    id: ids.get(k).cloned().flatten(),
-                    source,
-                })
-        })
-        .collect::<Result<Vec<Pose>, _>>()?;
+    let poses = inverse.assemble(joints, ids)?;
     let measured = crate::measured_distances(points, pairs);
     let model_distances = |poses: &[Pose]| -> Vec<f64> {
         pairs

@@ -105,6 +105,39 @@ const OUTLIER_RATIO: f64 = 25.0;
 /// rounding, and enough that a point which already fits is never touched.
 const RESEAT_GAIN: f64 = 0.25;
 
+impl InverseIdentification {
+    /// The FKM of every row under the identified geometry, each started from its registered
+    /// tracker point and theta (so it lands in the assembly mode the measurement saw); rows
+    /// left out start cold. Fails on the first row that cannot be assembled, naming it.
+    pub fn assemble(
+        &self,
+        joints: &[Joints],
+        ids: &[Option<String>],
+    ) -> Result<Vec<Pose>, IdentifyError> {
+        let model = self.geometry.kinematics();
+        let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
+        for (j, &k) in self.used_rows.iter().enumerate() {
+            if let Some(slot) = guesses.get_mut(k) {
+                *slot = Some(self.poses[j]);
+            }
+        }
+        joints
+            .iter()
+            .zip(guesses)
+            .enumerate()
+            .map(|(k, (q, guess))| {
+                guess
+                    .map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess))
+                    .map_err(|source| IdentifyError::Model {
+                        index: k,
+                        id: ids.get(k).cloned().flatten(),
+                        source,
+                    })
+            })
+            .collect()
+    }
+}
+
 /// Weights w_i (mm/rad): the nominal arm lengths.
 fn chain_weights(nominal: &Geometry) -> [f64; 4] {
     std::array::from_fn(|i| nominal.chains[i].arm)
