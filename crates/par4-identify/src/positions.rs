@@ -54,6 +54,9 @@ struct PositionProblem<'a> {
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
     points: &'a [[f64; 3]],
+    /// The rotation of the start registration: the three frame angles are a Z-Y-X correction
+    /// on top of it, near zero, so a frame of any orientation is far from their gimbal lock.
+    rotation0: Matrix3<f64>,
     tracker: ModeTracker,
 }
 
@@ -82,6 +85,7 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         self.tracker
             .evaluate(geometry.kinematics(), k, self.joints)?;
         let [r, ..] = frame_rotation(frame[0], frame[1], frame[2]);
+        let r = r * self.rotation0;
         let origin = Vector3::new(frame[3], frame[4], frame[5]);
         for (i, pose) in self.tracker.trial_poses.iter().enumerate() {
             let seen = r * Vector3::from(pose.position()) + origin;
@@ -100,10 +104,11 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         let (k, frame) = self.split(x);
         self.tracker.accept(k, self.joints, self.selection)?;
         let [r, d_phi, d_gamma, d_psi] = frame_rotation(frame[0], frame[1], frame[2]);
+        let r = r * self.rotation0;
         let n = self.selection.len();
         for (i, pose) in self.tracker.accepted_poses.iter().enumerate() {
             let s = self.tracker.sensitivity(i);
-            let p = Vector3::from(pose.position());
+            let p = self.rotation0 * Vector3::from(pose.position());
             for c in 0..n {
                 let dp = r * Vector3::new(s[c], s[n + c], s[2 * n + c]);
                 for row in 0..3 {
@@ -172,16 +177,16 @@ pub fn identify_positions(
     let start = cold_poses(nominal, joints, ids)?;
     let model_points: Vec<[f64; 3]> = start.iter().map(|p| p.position()).collect();
     let initial_frame = register_points(&model_points, points)?.transform;
-    let (phi, gamma, psi) = initial_frame.euler_zyx();
     let t = initial_frame.translation;
     let mut x0 = selection.extract(nominal);
-    x0.extend_from_slice(&[phi, gamma, psi, t.x, t.y, t.z]);
+    x0.extend_from_slice(&[0.0, 0.0, 0.0, t.x, t.y, t.z]);
 
     let mut problem = PositionProblem {
         base: nominal.to_vector(),
         selection,
         joints,
         points,
+        rotation0: initial_frame.rotation,
         tracker: ModeTracker::new(nominal, joints, start, selection.len()),
     };
     let m = problem.residual_count();
@@ -275,12 +280,10 @@ pub fn identify_positions(
     };
     Ok(PositionIdentification {
         identification,
-        frame: RigidTransform::from_euler_zyx(
-            frame[0],
-            frame[1],
-            frame[2],
-            [frame[3], frame[4], frame[5]],
-        ),
+        frame: RigidTransform {
+            rotation: frame_rotation(frame[0], frame[1], frame[2])[0] * problem.rotation0,
+            translation: Vector3::new(frame[3], frame[4], frame[5]),
+        },
         positions_before: ResidualStats::of(&point_errors(&residuals_before)),
         positions_after: ResidualStats::of(&point_errors(&residuals_after)),
     })
@@ -321,6 +324,7 @@ mod tests {
             selection: &selection,
             joints: &joints,
             points: &points,
+            rotation0: frame_rotation(0.3, -0.1, 0.05)[0],
             tracker: ModeTracker::new(&nominal, &joints, start, selection.len()),
         };
         let (phi, gamma, psi) = frame.euler_zyx();

@@ -5,8 +5,8 @@
 mod common;
 
 use par4_identify::{
-    IdentifyError, IdentifyOptions, LinearSolver, PairSelection, ParameterSelection, Start,
-    identify_distances, identify_inverse,
+    IdentifyError, IdentifyOptions, LinearSolver, PairSelection, ParameterSelection,
+    RigidTransform, Start, identify_distances, identify_inverse, identify_positions,
 };
 use par4_model::{Geometry, ParameterKind, parameter_kind};
 
@@ -249,5 +249,66 @@ fn rank_deficient_selection_is_refused_with_the_rigid_motions_named() {
             }
             other => panic!("seed {seed}: expected a refusal, got {other:?}"),
         }
+    }
+}
+
+/// A tracker frame tilted by 90 deg about y (the gimbal lock of Z-Y-X angles) and one turned
+/// upside down: the position and inverse formulations (whose frame angles correct the start
+/// registration) and the two-stage pipeline all recover the truth.
+#[test]
+fn tracker_frames_of_any_orientation_are_handled() {
+    let mut rng = common::rng(91);
+    let truth = common::random_truth(&mut rng, 3.0, 0.3);
+    let c = common::campaign(&mut rng, truth, 120, 0.0);
+    let back = c.frame.inverse();
+    let options = IdentifyOptions::default();
+    let pairs = PairSelection::Consecutive.pairs(c.joints.len()).unwrap();
+    for frame in [
+        RigidTransform::from_euler_zyx(
+            0.4,
+            std::f64::consts::FRAC_PI_2,
+            -0.3,
+            [900.0, -2500.0, 40.0],
+        ),
+        RigidTransform::from_euler_zyx(2.0, 0.1, std::f64::consts::PI, [-1200.0, 300.0, 1800.0]),
+    ] {
+        let points: Vec<[f64; 3]> = c
+            .points
+            .iter()
+            .map(|&m| frame.apply(back.apply(m)))
+            .collect();
+        let positions =
+            identify_positions(&nominal(), &c.joints, &points, &[], &pairs, &options).unwrap();
+        let inverse = identify_inverse(
+            &nominal(),
+            &c.joints,
+            &points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        )
+        .unwrap();
+        let distances =
+            identify_distances(&nominal(), &c.joints, &points, &[], &pairs, &options).unwrap();
+        for (name, geometry) in [
+            ("positions", positions.identification.geometry),
+            ("inverse", inverse.geometry),
+            ("two-stage", distances.geometry),
+        ] {
+            let (mm, deg) = worst_errors(&geometry, &truth, &options.selection);
+            assert!(mm < 1e-6 && deg < 1e-6, "{name}: {mm} mm, {deg} deg");
+        }
+        let rotation_error = (positions.frame.rotation - frame.rotation).abs().max();
+        assert!(
+            rotation_error < 1e-9,
+            "positions frame off by {rotation_error:e}"
+        );
+        let rotation_error = (inverse.frame.rotation - frame.inverse().rotation)
+            .abs()
+            .max();
+        assert!(
+            rotation_error < 1e-9,
+            "inverse frame off by {rotation_error:e}"
+        );
     }
 }
