@@ -172,15 +172,14 @@ impl OutputDir {
 
 impl Drop for OutputDir {
     fn drop(&mut self) {
-        if !self.committed {
-            if let Err(e) = fs::remove_dir_all(&self.temp) {
-                if e.kind() != std::io::ErrorKind::NotFound {
-                    tracing::warn!(
-                        "cannot remove the temporary output folder {}: {e}",
-                        self.temp.display()
-                    );
-                }
-            }
+        if !self.committed
+            && let Err(e) = fs::remove_dir_all(&self.temp)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(
+                "cannot remove the temporary output folder {}: {e}",
+                self.temp.display()
+            );
         }
     }
 }

@@ -122,10 +122,10 @@ fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
             if norm > 0.0 { norm } else { 1.0 }
         })
         .collect();
-    if m > n {
-        if let Some(svd) = gram_svd(jacobian, &scales) {
-            return Some(svd);
-        }
+    if m > n
+        && let Some(svd) = gram_svd(jacobian, &scales)
+    {
+        return Some(svd);
     }
     let scaled = Mat::from_fn(m, n, |r, c| jacobian[(r, c)] / scales[c]);
     // For a tall Jacobian the SVD of its R factor is the same and much cheaper than a direct

@@ -112,7 +112,7 @@ impl PairMode {
     /// The number of distances for `points` points (0 when the mode cannot pair them).
     pub fn pair_count(self, points: usize) -> usize {
         match self {
-            Self::Consecutive if points % 2 == 0 => points / 2,
+            Self::Consecutive if points.is_multiple_of(2) => points / 2,
             Self::Consecutive => 0,
             Self::All => points * points.saturating_sub(1) / 2,
         }
