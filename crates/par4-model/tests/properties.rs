@@ -41,6 +41,51 @@ fn reachable_case() -> impl Strategy<Value = (Geometry, Pose, Joints)> {
         })
 }
 
+/// A geometry and up to 40 poses inside its workspace, with their joints and a warm-start guess
+/// up to 5 mm and 0.5 deg off each, as identification uses them.
+fn batch_case() -> impl Strategy<Value = (Geometry, Vec<(Pose, Joints, Pose)>)> {
+    let raw = (
+        -300.0..300.0_f64,
+        -330.0..230.0_f64,
+        -650.0..-200.0_f64,
+        -45.0..45.0_f64,
+        -5.0..5.0_f64,
+        -5.0..5.0_f64,
+        -5.0..5.0_f64,
+        -0.5..0.5_f64,
+    );
+    (perturbed_geometry(), prop::collection::vec(raw, 1..40)).prop_filter_map(
+        "no pose inside the workspace",
+        |(g, raw)| {
+            let model = g.kinematics();
+            let cases: Vec<_> = raw
+                .into_iter()
+                .filter_map(|(x, y, z, theta, dx, dy, dz, dtheta)| {
+                    let pose = Pose::from_degrees(x, y, z, theta);
+                    if !model.in_workspace(&pose, &WorkspaceLimits::default()) {
+                        return None;
+                    }
+                    let q = model.ikm(&pose).ok()?;
+                    let guess = Pose::new(
+                        pose.x + dx,
+                        pose.y + dy,
+                        pose.z + dz,
+                        pose.theta + dtheta.to_radians(),
+                    );
+                    Some((pose, q, guess))
+                })
+                .collect();
+            (!cases.is_empty()).then_some((g, cases))
+        },
+    )
+}
+
+/// max(|dX|, h |dtheta|) relative to |B'0| (at least 200 mm in the workspace): what "equal to
+/// 1e-12 relative" means for a pose.
+fn relative_pose_error(a: &Pose, b: &Pose, h: f64) -> f64 {
+    pose_distance(a, b).max(h * (a.theta - b.theta).abs()) / pose_distance(b, &Pose::default())
+}
+
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter()
         .zip(b)
@@ -91,6 +136,50 @@ proptest! {
                 }
             }
             Err(other) => prop_assert!(false, "unexpected error {other}"),
+        }
+    }
+
+    /// The SIMD IKM against the scalar IKM (libm atan2) on one perturbed geometry: 1e-13 rad,
+    /// that is 1e-13 relative to the 1 rad scale of the angles.
+    #[test]
+    fn ikm_batch_matches_scalar_on_perturbed_geometry((g, cases) in batch_case()) {
+        let model = g.kinematics();
+        let poses: Vec<Pose> = cases.iter().map(|c| c.0).collect();
+        let mut out = vec![Joints::default(); poses.len()];
+        model.ikm_batch(&poses, &mut out).unwrap();
+        for (k, (_, q, _)) in cases.iter().enumerate() {
+            prop_assert!(max_abs_diff(&out[k].0, &q.0) <= 1e-13, "{k}: {:?} vs {q:?}", out[k]);
+        }
+    }
+
+    /// The SIMD FKM against the scalar FKM from the same guesses, and against the scalar FKM run
+    /// to 1e-12 mm (the root to rounding): both within 1e-12 relative (see
+    /// `relative_pose_error`), and within the 1e-10 mm the FKM promises of the tight root.
+    #[test]
+    fn fkm_batch_matches_scalar((g, cases) in batch_case()) {
+        let model = g.kinematics();
+        let joints: Vec<Joints> = cases.iter().map(|c| c.1).collect();
+        let guesses: Vec<Pose> = cases.iter().map(|c| c.2).collect();
+        let mut out = vec![Pose::default(); joints.len()];
+        let scalar: Vec<_> = joints.iter().zip(&guesses).map(|(q, guess)| model.fkm(q, guess)).collect();
+        match (model.fkm_batch(&joints, &guesses, &mut out), scalar.iter().position(Result::is_err)) {
+            (Ok(()), None) => {
+                for k in 0..joints.len() {
+                    let s = scalar[k].as_ref().unwrap();
+                    let err = relative_pose_error(&out[k], s, g.h);
+                    prop_assert!(err <= 1e-12, "{k}: {:?} vs {s:?} ({err:e})", out[k]);
+                    let root = Pose::from_array(tight_fkm(&model, &joints[k], &guesses[k]));
+                    let err = relative_pose_error(&out[k], &root, g.h);
+                    prop_assert!(err <= 1e-12, "{k}: {:?} vs tight {root:?} ({err:e})", out[k]);
+                    prop_assert!(pose_distance(&out[k], &root) < 1e-10);
+                    prop_assert!((out[k].theta - root.theta).abs() * g.h < 1e-10);
+                }
+            }
+            (Err(par4_model::ModelError::Batch { index, source }), Some(first)) => {
+                prop_assert_eq!(index, first);
+                prop_assert_eq!(Err(*source), scalar[first].clone());
+            }
+            (batch, first) => prop_assert!(false, "batch {batch:?}, first scalar failure {first:?}"),
         }
     }
 
