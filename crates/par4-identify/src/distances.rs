@@ -25,12 +25,20 @@ pub fn cold_poses(
     joints: &[Joints],
     ids: &[Option<String>],
 ) -> Result<Vec<Pose>, IdentifyError> {
+    use rayon::prelude::*;
     let model = geometry.kinematics();
-    joints
-        .iter()
+    // In parallel (a cold FKM is a continuation of a few microseconds), then in row order, so
+    // that the error is always the first failing row's.
+    let found: Vec<_> = joints
+        .par_iter()
+        .with_min_len(64)
+        .map(|q| model.fkm_cold(q))
+        .collect();
+    found
+        .into_iter()
         .enumerate()
-        .map(|(index, q)| {
-            model.fkm_cold(q).map_err(|source| IdentifyError::Model {
+        .map(|(index, pose)| {
+            pose.map_err(|source| IdentifyError::Model {
                 index,
                 id: ids.get(index).cloned().flatten(),
                 source,

@@ -244,6 +244,7 @@ pub fn identify_distances(
     let n = selection.len();
     validate_inputs(joints, points, pairs, 1, n)?;
     let start = cold_poses(nominal, joints, ids)?;
+    let nominal_poses = start.clone();
     let x0 = selection.extract(nominal);
     let streamed = options.distance_solver.streams(pairs.len(), n);
     let mut jacobian = Mat::<f64>::zeros(0, 0);
@@ -252,7 +253,8 @@ pub fn identify_distances(
     let mut first_stage = || match options.start {
         Start::Nominal => None,
         Start::Inverse => {
-            let (start, stage) = inverse_start(nominal, joints, points, ids, options);
+            let (start, stage) =
+                inverse_start(nominal, joints, points, ids, options, &nominal_poses);
             inverse_stage = Some(stage);
             start
         }
@@ -388,14 +390,16 @@ fn inverse_start(
     points: &[[f64; 3]],
     ids: &[Option<String>],
     options: &IdentifyOptions,
+    nominal_poses: &[Pose],
 ) -> (Option<(Geometry, Vec<Pose>)>, InverseStage) {
-    let inverse = match crate::identify_inverse(
+    let inverse = match crate::inverse::identify_inverse_from(
         nominal,
         joints,
         points,
         ids,
         options,
         crate::LinearSolver::Schur,
+        nominal_poses.iter().copied().map(Ok).collect(),
     ) {
         Ok(inverse) => inverse,
         Err(e) => {

@@ -671,6 +671,34 @@ pub fn identify_inverse(
     linear_solver: LinearSolver,
 ) -> Result<InverseIdentification, IdentifyError> {
     crate::identify::validate_inputs(joints, points, &[], 0, 0)?;
+    let model = nominal.kinematics();
+    let nominal_poses: Vec<_> = joints
+        .par_iter()
+        .with_min_len(64)
+        .map(|q| model.fkm_cold(q))
+        .collect();
+    identify_inverse_from(
+        nominal,
+        joints,
+        points,
+        ids,
+        options,
+        linear_solver,
+        nominal_poses,
+    )
+}
+
+/// [`identify_inverse`] given the cold FKM of every row under the nominal (which the two-stage
+/// pipeline has already computed).
+pub(crate) fn identify_inverse_from(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    options: &IdentifyOptions,
+    linear_solver: LinearSolver,
+    nominal_poses: Vec<Result<Pose, par4_model::ModelError>>,
+) -> Result<InverseIdentification, IdentifyError> {
     let selection = &options.selection;
     let n = selection.len();
     let ns = n + 6;
@@ -679,8 +707,8 @@ pub fn identify_inverse(
     let mut excluded = Vec::new();
     let mut start_poses = Vec::with_capacity(joints.len());
     let mut rows = Vec::with_capacity(joints.len());
-    for (k, q) in joints.iter().enumerate() {
-        match model.fkm_cold(q) {
+    for (k, found) in nominal_poses.into_iter().enumerate() {
+        match found {
             Ok(p) => {
                 start_poses.push(p);
                 rows.push(k);
