@@ -312,3 +312,63 @@ fn tracker_frames_of_any_orientation_are_handled() {
         );
     }
 }
+
+/// The kinematics is invariant under scaling every length: a robot 2.5 (or 0.4) times the
+/// Par4 reaches the scaled poses with the same joints. Both formulations must work there with
+/// the same code, nothing tuned to the Par4's millimetres.
+#[test]
+fn robots_of_other_sizes_are_identified_the_same_way() {
+    for scale in [0.4, 2.5] {
+        let scaled = |g: &Geometry| {
+            let mut k = g.to_vector();
+            for (i, v) in k.iter_mut().enumerate() {
+                if parameter_kind(i) == ParameterKind::Length {
+                    *v *= scale;
+                }
+            }
+            Geometry::from_vector(&k).unwrap()
+        };
+        let mut rng = common::rng(123);
+        let truth = common::random_truth(&mut rng, 6.0, 0.8);
+        // The noise is added before scaling: 0.01 mm on the scaled robot.
+        let c = common::campaign(&mut rng, truth, 120, 0.01 / scale);
+        let points: Vec<[f64; 3]> = c.points.iter().map(|p| p.map(|v| v * scale)).collect();
+        let (big_nominal, big_truth) = (scaled(&nominal()), scaled(&truth));
+        let options = IdentifyOptions::default();
+        let pairs = PairSelection::Consecutive.pairs(c.joints.len()).unwrap();
+        let two_stage =
+            identify_distances(&big_nominal, &c.joints, &points, &[], &pairs, &options).unwrap();
+        let inverse = identify_inverse(
+            &big_nominal,
+            &c.joints,
+            &points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        )
+        .unwrap();
+        assert!(two_stage.report.termination.converged());
+        assert!(inverse.report.termination.converged());
+        let stage = two_stage.inverse_stage.as_ref().unwrap();
+        assert!(
+            stage.not_used.is_none(),
+            "scale {scale}: {:?}",
+            stage.not_used
+        );
+        for (name, geometry) in [
+            ("two-stage", two_stage.geometry),
+            ("inverse", inverse.geometry),
+        ] {
+            let (mm, deg) = worst_errors(&geometry, &big_truth, &options.selection);
+            assert!(
+                mm < 0.2 && deg < 0.02,
+                "scale {scale}, {name}: {mm} mm, {deg} deg"
+            );
+        }
+        assert!(
+            two_stage.after.rms_mm < 2.0 * 0.01 * 2f64.sqrt(),
+            "scale {scale}: rms {}",
+            two_stage.after.rms_mm
+        );
+    }
+}
