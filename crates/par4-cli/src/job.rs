@@ -324,7 +324,7 @@ struct RawIdentifyJob {
 
 #[derive(Deserialize, Clone, Copy)]
 #[serde(rename_all = "lowercase")]
-enum RawStart {
+pub(super) enum RawStart {
     Inverse,
     Nominal,
 }

@@ -95,3 +95,82 @@ fn validation_improves_every_metric() {
         );
     }
 }
+
+/// The Table I study with the inverse formulation alone (`mode = "ikm"`) and with the paper's
+/// nested solve from the nominal (`start = "nominal"`): both meet the same acceptance figures
+/// as the default two-stage pipeline, and `par4 check` names the mode.
+#[test]
+fn table1_runs_with_each_formulation() {
+    let scratch = tempfile::tempdir().unwrap();
+    // Without `[truth]` a study draws the Table I errors.
+    for (name, extra, mode) in [
+        ("ikm.toml", "mode = \"ikm\"\n", "mode ikm"),
+        (
+            "nominal.toml",
+            "start = \"nominal\"\n",
+            "mode distances, start nominal",
+        ),
+    ] {
+        let job = scratch.path().join(name);
+        std::fs::write(
+            &job,
+            format!("kind = \"simulate\"\nruns = 40\nseed = 3\n{extra}"),
+        )
+        .unwrap();
+        let check = Command::new(env!("CARGO_BIN_EXE_par4"))
+            .args(["check"])
+            .arg(&job)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&check.stdout);
+        assert!(
+            check.status.success() && stdout.contains(mode),
+            "{name}: {stdout}"
+        );
+        let out = scratch.path().join(name.replace(".toml", ""));
+        let run = Command::new(env!("CARGO_BIN_EXE_par4"))
+            .args(["-q", "run"])
+            .arg(&job)
+            .arg("--output")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(get(&s, "non_converged"), 0.0, "{name}: {s}");
+        assert!(
+            get(&s, "distance_error_after_mm.max.median") <= 0.05,
+            "{name}: {s}"
+        );
+        assert!(
+            get(&s, "parameter_error.max_linear_mm.median") <= 0.1,
+            "{name}: {s}"
+        );
+    }
+    let bad = scratch.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "kind = \"simulate\"\nmode = \"ikm\"\nstart = \"nominal\"\n",
+    )
+    .unwrap();
+    let check = Command::new(env!("CARGO_BIN_EXE_par4"))
+        .args(["check"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&check.stderr);
+    assert!(
+        !check.status.success() && stderr.contains(":3:"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("`start` applies to mode \"distances\" only"),
+        "{stderr}"
+    );
+}

@@ -321,6 +321,17 @@ impl Default for AccuracyCheck {
     }
 }
 
+/// Which residuals each run's identification fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Formulation {
+    /// The distances of eq. 19 (`identify_distances`; where it starts is
+    /// `IdentifyOptions::start`, by default from the inverse formulation's estimate).
+    #[default]
+    Distances,
+    /// The inverse (IKM-residual) formulation alone (`identify_ikm`).
+    Ikm,
+}
+
 /// A Monte Carlo simulation of the calibration (Table I, Fig. 7).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationConfig {
@@ -328,6 +339,8 @@ pub struct SimulationConfig {
     pub scenario: Scenario,
     /// The identification of each run (default: the paper's 22 parameters).
     pub identify: IdentifyOptions,
+    /// Which residuals it fits (default: distances).
+    pub formulation: Formulation,
     /// The noise-free accuracy check after calibration.
     pub accuracy: AccuracyCheck,
     /// Number of runs.
@@ -343,6 +356,7 @@ impl Default for SimulationConfig {
         Self {
             scenario: Scenario::default(),
             identify: IdentifyOptions::default(),
+            formulation: Formulation::default(),
             accuracy: AccuracyCheck::default(),
             runs: 200,
             seed: 1,
@@ -457,6 +471,8 @@ pub struct ValidationConfig {
     pub scenario: Scenario,
     /// Its identification.
     pub identify: IdentifyOptions,
+    /// Which residuals it fits (default: distances).
+    pub formulation: Formulation,
     /// The validation tests.
     pub tests: ValidationTests,
     /// Number of runs.
@@ -475,6 +491,7 @@ impl Default for ValidationConfig {
                 ..Scenario::default()
             },
             identify: IdentifyOptions::default(),
+            formulation: Formulation::default(),
             tests: ValidationTests::default(),
             runs: 200,
             seed: 1,

@@ -291,6 +291,7 @@ pub struct RunDetail {
 pub(crate) fn calibrate(
     scenario: &Scenario,
     identify: &par4_identify::IdentifyOptions,
+    formulation: crate::Formulation,
     seed: u64,
     run: usize,
 ) -> Result<(Geometry, Campaign, Identification), SimError> {
@@ -300,14 +301,25 @@ pub(crate) fn calibrate(
         &mut stream_rng(seed, Stream::TrueGeometry),
     )?;
     let campaign = simulate_campaign(scenario, &truth, seed)?;
-    let identification = identify_distances(
-        &scenario.nominal,
-        &campaign.joints,
-        &campaign.measured,
-        &[],
-        &campaign.pairs,
-        identify,
-    )
+    let identification = match formulation {
+        crate::Formulation::Distances => identify_distances(
+            &scenario.nominal,
+            &campaign.joints,
+            &campaign.measured,
+            &[],
+            &campaign.pairs,
+            identify,
+        ),
+        crate::Formulation::Ikm => par4_identify::identify_ikm(
+            &scenario.nominal,
+            &campaign.joints,
+            &campaign.measured,
+            &[],
+            &campaign.pairs,
+            identify,
+        )
+        .map(|r| r.identification),
+    }
     .map_err(|source| SimError::Identify { run, source })?;
     Ok((truth, campaign, identification))
 }
@@ -318,7 +330,8 @@ pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, 
     config.validate()?;
     let seed = run_seed(config.seed, run);
     let scenario = &config.scenario;
-    let (truth, campaign, identification) = calibrate(scenario, &config.identify, seed, run)?;
+    let (truth, campaign, identification) =
+        calibrate(scenario, &config.identify, config.formulation, seed, run)?;
     let parameter_errors = parameter_errors(&identification, &truth);
     let (max_linear_error_mm, max_angular_error_deg) = max_parameter_errors(&parameter_errors);
     let accuracy = accuracy_check(

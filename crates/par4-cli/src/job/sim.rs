@@ -6,6 +6,8 @@
 //! seed = 1
 //! nominal = "nominal.toml"               # default: the paper's nominal Par4
 //! parameters = ["arm0", ...]             # identified parameters, default the paper's 22
+//! mode = "distances" | "ikm"             # default "distances"
+//! start = "inverse" | "nominal"          # mode "distances" only; default "inverse"
 //! output = "folder"
 //! [truth]                                # default: Table I's errors
 //! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3 }
@@ -29,7 +31,7 @@ use anyhow::Context as _;
 use par4_identify::{IdentifyOptions, LmOptions, ParameterSelection};
 use par4_model::{Geometry, PARAMETER_NAMES};
 use par4_sim::{
-    NoiseModel, PairMode, PoseSelection, RandomErrors, SimulationConfig, TrueGeometry,
+    Formulation, NoiseModel, PairMode, PoseSelection, RandomErrors, SimulationConfig, TrueGeometry,
     ValidationConfig,
 };
 use serde::Deserialize;
@@ -46,6 +48,8 @@ pub(super) struct RawStudyJob {
     seed: Option<Spanned<i64>>,
     nominal: Option<Spanned<String>>,
     parameters: Option<Spanned<Vec<Spanned<String>>>>,
+    mode: Option<Spanned<RawStudyMode>>,
+    start: Option<Spanned<super::RawStart>>,
     output: Option<Spanned<String>>,
     truth: Option<RawTruth>,
     plan: Option<RawPlan>,
@@ -54,6 +58,13 @@ pub(super) struct RawStudyJob {
     validation: Option<Spanned<RawValidation>>,
     #[serde(default)]
     solver: RawSolver,
+}
+
+#[derive(Deserialize, Clone, Copy)]
+#[serde(rename_all = "lowercase")]
+enum RawStudyMode {
+    Distances,
+    Ikm,
 }
 
 #[derive(Deserialize)]
@@ -219,8 +230,19 @@ impl StudyJob {
                 max_iterations: solver.max_iterations,
                 ..IdentifyOptions::default().solver
             },
+            start: match raw.start.as_ref().map(|s| *s.get_ref()) {
+                None | Some(super::RawStart::Inverse) => par4_identify::Start::Inverse,
+                Some(super::RawStart::Nominal) => par4_identify::Start::Nominal,
+            },
             ..IdentifyOptions::default()
         };
+        let formulation = match raw.mode.as_ref().map(|m| *m.get_ref()) {
+            None | Some(RawStudyMode::Distances) => Formulation::Distances,
+            Some(RawStudyMode::Ikm) => Formulation::Ikm,
+        };
+        if let (Some(start), Formulation::Ikm) = (&raw.start, formulation) {
+            return Err(source.at(start.span(), "`start` applies to mode \"distances\" only"));
+        }
         let mut truth_path = None;
         let true_geometry = match raw.truth {
             None => TrueGeometry::default(),
@@ -304,6 +326,7 @@ impl StudyJob {
             let mut config = ValidationConfig {
                 scenario,
                 identify,
+                formulation,
                 runs,
                 seed,
                 ..ValidationConfig::default()
@@ -344,6 +367,7 @@ impl StudyJob {
             let mut config = SimulationConfig {
                 scenario,
                 identify,
+                formulation,
                 runs,
                 seed,
                 ..SimulationConfig::default()
@@ -374,12 +398,33 @@ impl StudyJob {
 
     /// A one-line description for `par4 check`.
     pub fn summary(&self) -> String {
-        let (kind, runs, seed, scenario) = match &self.study {
-            Study::Simulate(c) => ("simulate", c.runs, c.seed, &c.scenario),
-            Study::Validate(c) => ("validate", c.runs, c.seed, &c.scenario),
+        let (kind, runs, seed, scenario, formulation, start) = match &self.study {
+            Study::Simulate(c) => (
+                "simulate",
+                c.runs,
+                c.seed,
+                &c.scenario,
+                c.formulation,
+                c.identify.start,
+            ),
+            Study::Validate(c) => (
+                "validate",
+                c.runs,
+                c.seed,
+                &c.scenario,
+                c.formulation,
+                c.identify.start,
+            ),
+        };
+        let mode = match (formulation, start) {
+            (Formulation::Ikm, _) => "ikm",
+            (Formulation::Distances, par4_identify::Start::Inverse) => {
+                "distances, start inverse (two stages)"
+            }
+            (Formulation::Distances, par4_identify::Start::Nominal) => "distances, start nominal",
         };
         format!(
-            "kind {kind}, {runs} runs from seed {seed}, {} points, tracker sigma {} mm, repeatability {} mm, output {}",
+            "kind {kind}, {runs} runs from seed {seed}, mode {mode}, {} points, tracker sigma {} mm, repeatability {} mm, output {}",
             scenario.plan.points,
             scenario.noise.tracker_sigma_mm,
             scenario.noise.repeatability_mm,
