@@ -868,6 +868,7 @@ pub(crate) fn identify_inverse_from(
         })?;
     let (identifiability_after, uncertainty) =
         reduced_analysis(&normal, &residuals, &columns, &geometry, options);
+    report.rank = identifiability_after.rank;
     let [r, ..] = problem.frame(&x);
     let frame = RigidTransform {
         rotation: r * problem.rotation0,

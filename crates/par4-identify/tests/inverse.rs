@@ -43,6 +43,8 @@ fn noise_free_campaign_is_recovered_exactly_by_both_linear_solvers() {
             r.report.termination, r.report.iterations, r.before.rms_mm, r.after.rms_mm
         );
         assert!(r.report.termination.converged(), "{:?}", r.report);
+        // The 22 parameters and the 6 frame unknowns, all identifiable.
+        assert_eq!(r.report.rank, 28);
         assert!(r.excluded.is_empty());
         assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm, {deg} deg");
         // The frame is the inverse of the simulated robot-to-tracker transform.
