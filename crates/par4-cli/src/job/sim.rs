@@ -1,6 +1,7 @@
 //! `kind = "simulate"` and `kind = "validate"`: raw structs and their validation into the
 //! configurations of par4-sim.
 //!
+//! ```toml
 //! kind = "simulate"                      # or "validate"
 //! runs = 200
 //! seed = 1
@@ -24,6 +25,7 @@
 //! line_lengths_mm = [800, 800, 500], accuracy_points = 100,
 //! tracker_sigma_mm = ..., repeatability_mm = ...   # noise of the validation measurements
 //! [solver]                               # as for identify
+//! ```
 
 use std::path::PathBuf;
 

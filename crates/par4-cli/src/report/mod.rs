@@ -473,7 +473,7 @@ pub fn render_html(
     html
 }
 
-/// Escapes a cell and turns `code` spans into <code>.
+/// Escapes a cell and turns `code` spans into `<code>` elements.
 fn inline(text: &str) -> String {
     let escaped = html_escape(text);
     let mut out = String::new();
