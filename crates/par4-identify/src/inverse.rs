@@ -273,24 +273,8 @@ impl InverseProblem<'_> {
                         gt[j] += theta_entry * res;
                     }
                 }
-                let mut hss = Mat::<f64>::zeros(ns, ns);
-                faer::linalg::matmul::matmul(
-                    hss.as_mut(),
-                    faer::Accum::Replace,
-                    block.transpose(),
-                    block.as_ref(),
-                    1.0,
-                    faer::Par::Seq,
-                );
-                let mut gs = Mat::<f64>::zeros(ns, 1);
-                faer::linalg::matmul::matmul(
-                    gs.as_mut(),
-                    faer::Accum::Replace,
-                    block.transpose(),
-                    block_residuals.as_ref(),
-                    1.0,
-                    faer::Par::Seq,
-                );
+                let hss = transpose_times(block.as_ref(), block.as_ref());
+                let gs = transpose_times(block.as_ref(), block_residuals.as_ref());
                 let hss: Vec<f64> = (0..ns * ns).map(|e| hss[(e / ns, e % ns)]).collect();
                 let gs: Vec<f64> = (0..ns).map(|a| gs[(a, 0)]).collect();
                 Some((hss, gs))
@@ -441,6 +425,20 @@ impl InverseProblem<'_> {
         (rows.iter().all(|v| v.is_finite()) && theta_entries.iter().all(|v| v.is_finite()))
             .then_some(theta_entries)
     }
+}
+
+/// A^T B, single-threaded: the callers already run one per rayon task.
+fn transpose_times(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
+    let mut product = Mat::<f64>::zeros(a.ncols(), b.ncols());
+    faer::linalg::matmul::matmul(
+        product.as_mut(),
+        faer::Accum::Replace,
+        a.transpose(),
+        b,
+        1.0,
+        faer::Par::Seq,
+    );
+    product
 }
 
 fn wrap(a: f64) -> f64 {
