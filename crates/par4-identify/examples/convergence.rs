@@ -52,18 +52,18 @@ fn main() {
             &options,
         ) {
             Ok(r) => {
-                let (a, b) = (r.geometry.to_vector(), truth.to_vector());
-                for &i in options.selection.indices() {
-                    let e = (a[i] - b[i]).abs();
-                    match parameter_kind(i) {
-                        ParameterKind::Length => worst_mm = worst_mm.max(e),
-                        ParameterKind::Angle => worst_deg = worst_deg.max(e.to_degrees()),
-                    }
-                }
                 if r.report.termination.converged()
                     && r.after.rms_mm < 2.0 * sigma * 2f64.sqrt() + 1e-9
                 {
                     converged += 1;
+                    let (a, b) = (r.geometry.to_vector(), truth.to_vector());
+                    for &i in options.selection.indices() {
+                        let e = (a[i] - b[i]).abs();
+                        match parameter_kind(i) {
+                            ParameterKind::Length => worst_mm = worst_mm.max(e),
+                            ParameterKind::Angle => worst_deg = worst_deg.max(e.to_degrees()),
+                        }
+                    }
                 } else {
                     wrong_minimum += 1;
                     println!(
@@ -79,7 +79,7 @@ fn main() {
         }
     }
     println!(
-        "start {start:?}, +-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
+        "start {start:?}, +-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error of the converged runs {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
         clock.elapsed().as_secs_f64()
     );
 }
