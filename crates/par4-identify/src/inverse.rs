@@ -24,13 +24,13 @@
 
 use faer::Mat;
 use nalgebra::{Matrix3, Vector3};
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose};
+use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
 use rayon::prelude::*;
 
 use crate::identifiability::{ColumnInfo, Identifiability, Uncertainty, analyse_information};
 use crate::identify::{IdentifyOptions, ResidualStats};
-use crate::positions::{FRAME_PARAMETER_NAMES, frame_rotation};
-use crate::solver::{LmReport, Termination};
+use crate::positions::frame_rotation;
+use crate::solver::{LmReport, Termination, sum_of_squares};
 use crate::{IdentifyError, ParameterSelection, RigidTransform, register_points};
 
 /// How the damped normal equations of the inverse formulation are solved.
@@ -770,7 +770,7 @@ pub(crate) fn identify_inverse_from(
     x0.extend_from_slice(&[0.0, 0.0, 0.0, t0.x, t0.y, t0.z]);
     x0.extend_from_slice(&thetas);
 
-    let columns = shared_columns(selection);
+    let columns = crate::positions::with_frame_columns(selection);
     let mut residuals = vec![0.0; m];
     problem
         .residuals(&x0, &mut residuals)
@@ -893,22 +893,6 @@ pub(crate) fn identify_inverse_from(
         linear_solver,
         reseated_thetas,
     })
-}
-
-fn shared_columns(selection: &ParameterSelection) -> Vec<ColumnInfo> {
-    let mut columns = selection.columns();
-    for (k, name) in FRAME_PARAMETER_NAMES.iter().enumerate() {
-        columns.push(ColumnInfo {
-            name: (*name).to_owned(),
-            kind: if k < 3 {
-                ParameterKind::Angle
-            } else {
-                ParameterKind::Length
-            },
-            geometry_index: None,
-        });
-    }
-    columns
 }
 
 /// Identifiability and uncertainty of the shared unknowns with the thetas eliminated: the
@@ -1104,25 +1088,10 @@ fn scaled_norm(v: &[f64], diag_s: &[f64], diag_t: &[f64], ns: usize) -> f64 {
     (shared + thetas).sqrt()
 }
 
-/// Compensated (Neumaier) sum of squares, so that tiny decreases near the optimum are seen.
-fn sum_of_squares(values: &[f64]) -> f64 {
-    let (mut sum, mut compensation) = (0.0_f64, 0.0_f64);
-    for v in values {
-        let term = v * v;
-        let t = sum + term;
-        compensation += if sum.abs() >= term {
-            (sum - t) + term
-        } else {
-            (term - t) + sum
-        };
-        sum = t;
-    }
-    sum + compensation
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use par4_model::ParameterKind;
     use proptest::prelude::*;
 
     /// A problem whose robot-frame points are reachable poses of a perturbed geometry, seen

@@ -40,6 +40,25 @@ fn rot(axis: usize, a: f64) -> (Matrix3<f64>, Matrix3<f64>) {
     }
 }
 
+/// The columns of the selected parameters followed by the six frame unknowns, which have no
+/// geometric index (they take no part in naming a null space).
+pub(crate) fn with_frame_columns(selection: &ParameterSelection) -> Vec<ColumnInfo> {
+    let mut columns = selection.columns();
+    for (k, name) in FRAME_PARAMETER_NAMES.iter().enumerate() {
+        let kind = if k < 3 {
+            ParameterKind::Angle
+        } else {
+            ParameterKind::Length
+        };
+        columns.push(ColumnInfo {
+            name: (*name).to_owned(),
+            kind,
+            geometry_index: None,
+        });
+    }
+    columns
+}
+
 /// R = Rz(phi) Ry(gamma) Rx(psi) and its three partial derivatives.
 pub(crate) fn frame_rotation(phi: f64, gamma: f64, psi: f64) -> [Matrix3<f64>; 4] {
     let (rz, drz) = rot(2, phi);
@@ -190,19 +209,7 @@ pub fn identify_positions(
         tracker: ModeTracker::new(nominal, joints, start, selection.len()),
     };
     let m = problem.residual_count();
-    let mut columns = selection.columns();
-    for (k, name) in FRAME_PARAMETER_NAMES.iter().enumerate() {
-        let kind = if k < 3 {
-            ParameterKind::Angle
-        } else {
-            ParameterKind::Length
-        };
-        columns.push(ColumnInfo {
-            name: (*name).to_owned(),
-            kind,
-            geometry_index: None,
-        });
-    }
+    let columns = with_frame_columns(selection);
 
     let mut residuals_before = vec![0.0; m];
     problem.residuals(&x0, &mut residuals_before).map_err(|_| {

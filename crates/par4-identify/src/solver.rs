@@ -981,7 +981,7 @@ fn compensated_dot(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
 }
 
 /// `sum r_i^2`, accurate to a few ulps for any m. Non-finite if it overflows.
-fn sum_of_squares(r: &[f64]) -> f64 {
+pub(crate) fn sum_of_squares(r: &[f64]) -> f64 {
     let ss = compensated_dot(r.iter().map(|&v| (v, v)));
     // The error terms of an overflowed product are NaN; report the overflow as infinity.
     if ss.is_nan() && r.iter().all(|v| v.is_finite()) {
