@@ -200,6 +200,16 @@ pub(crate) fn validate_inputs(
             points.len()
         )));
     }
+    // The formulations that use every point (positions, inverse) would otherwise carry a NaN
+    // into the registration of the tracker frame and lose every row with it.
+    for (k, (q, p)) in joints.iter().zip(points).enumerate() {
+        if !(q.0.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite())) {
+            return Err(IdentifyError::Invalid(format!(
+                "measurement {k}: joints {:?} (rad) and point {p:?} (mm) must be finite numbers",
+                q.0
+            )));
+        }
+    }
     for (k, &(a, b)) in pairs.iter().enumerate() {
         if a >= points.len() || b >= points.len() || a == b {
             return Err(IdentifyError::Invalid(format!(

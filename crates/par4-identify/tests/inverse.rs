@@ -374,3 +374,31 @@ fn robots_of_other_sizes_are_identified_the_same_way() {
         );
     }
 }
+
+/// A NaN in a measurement is refused with its row, before any registration could spread it.
+#[test]
+fn a_non_finite_measurement_is_refused_with_its_row() {
+    let mut rng = common::rng(5);
+    let truth = common::random_truth(&mut rng, 2.0, 0.2);
+    let mut c = common::campaign(&mut rng, truth, 30, 0.0);
+    c.points[7][1] = f64::NAN;
+    let options = IdentifyOptions::default();
+    let pairs = PairSelection::Consecutive.pairs(c.joints.len()).unwrap();
+    let results = [
+        identify_inverse(
+            &nominal(),
+            &c.joints,
+            &c.points,
+            &[],
+            &options,
+            LinearSolver::Schur,
+        )
+        .err(),
+        identify_positions(&nominal(), &c.joints, &c.points, &[], &pairs, &options).err(),
+        identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options).err(),
+    ];
+    for e in results {
+        let message = e.expect("refused").to_string();
+        assert!(message.contains("measurement 7"), "{message}");
+    }
+}
