@@ -2,6 +2,9 @@
 //! campaigns (seeds in sequence): `cargo run --release -p par4-identify --example convergence -- 8 1 50`
 //! for true geometries within +-8 mm / +-1 deg, 50 campaigns; an optional fourth argument
 //! sets the tracker noise sigma per coordinate (mm, default 0.015 / sqrt(3)).
+//! `PAR4_SAMPLING=true-workspace` samples the poses in the true robot's workspace (joints by
+//! its IKM), where the nominal cannot assemble some rows, instead of commanding them through
+//! the nominal.
 //!
 //! A run counts as converged when the solver reports convergence and the distance residuals
 //! are at the noise level (rms below 2 sigma sqrt(2), the rms of the difference of two noisy
@@ -35,14 +38,29 @@ fn main() {
         start,
         ..IdentifyOptions::default()
     };
+    let over_true_workspace = std::env::var("PAR4_SAMPLING").as_deref() == Ok("true-workspace");
     let pairs = PairSelection::Consecutive.pairs(120).expect("pairs");
+    let nominal_model = Geometry::par4_nominal().kinematics();
+    let (mut rows_out_at_nominal, mut campaigns_with_rows_out, mut excluded) = (0, 0, 0);
+    let mut stage_excluded = 0;
     let (mut converged, mut wrong_minimum, mut failed) = (0, 0, 0);
     let (mut worst_mm, mut worst_deg) = (0.0_f64, 0.0_f64);
     let clock = std::time::Instant::now();
     for seed in 0..runs {
         let mut rng = common::rng(50_000 + seed);
         let truth = common::random_truth(&mut rng, mm, deg);
-        let c = common::campaign(&mut rng, truth, 120, sigma);
+        let c = if over_true_workspace {
+            common::campaign_over_true_workspace(&mut rng, truth, 120, sigma)
+        } else {
+            common::campaign(&mut rng, truth, 120, sigma)
+        };
+        let out = c
+            .joints
+            .iter()
+            .filter(|q| nominal_model.fkm_cold(q).is_err())
+            .count();
+        rows_out_at_nominal += out;
+        campaigns_with_rows_out += usize::from(out > 0);
         match identify_distances(
             &Geometry::par4_nominal(),
             &c.joints,
@@ -52,6 +70,8 @@ fn main() {
             &options,
         ) {
             Ok(r) => {
+                excluded += r.excluded.len();
+                stage_excluded += r.inverse_stage.as_ref().map_or(0, |s| s.excluded.len());
                 if r.report.termination.converged()
                     && r.after.rms_mm < 2.0 * sigma * 2f64.sqrt() + 1e-9
                 {
@@ -81,5 +101,8 @@ fn main() {
     println!(
         "start {start:?}, +-{mm} mm / +-{deg} deg, {runs} campaigns of 120 points, sigma {sigma:.5} mm: {converged} converged to the noise level, {wrong_minimum} elsewhere, {failed} errors; worst parameter error of the converged runs {worst_mm:.4} mm, {worst_deg:.5} deg ({:.1} s)",
         clock.elapsed().as_secs_f64()
+    );
+    println!(
+        "{campaigns_with_rows_out} campaigns had rows the nominal cannot assemble ({rows_out_at_nominal} rows); {excluded} rows were excluded from the results, {stage_excluded} from the inverse stage"
     );
 }

@@ -25,16 +25,8 @@ pub fn cold_poses(
     joints: &[Joints],
     ids: &[Option<String>],
 ) -> Result<Vec<Pose>, IdentifyError> {
-    use rayon::prelude::*;
-    let model = geometry.kinematics();
-    // In parallel (a cold FKM is a continuation of a few microseconds), then in row order, so
-    // that the error is always the first failing row's.
-    let found: Vec<_> = joints
-        .par_iter()
-        .with_min_len(64)
-        .map(|q| model.fkm_cold(q))
-        .collect();
-    found
+    // In parallel, then in row order, so that the error is always the first failing row's.
+    fkm_each(geometry, joints)
         .into_iter()
         .enumerate()
         .map(|(index, pose)| {
@@ -44,6 +36,21 @@ pub fn cold_poses(
                 source,
             })
         })
+        .collect()
+}
+
+/// The cold FKM of each joint reading under `geometry`, in parallel (a cold FKM is a
+/// continuation of a few microseconds).
+pub(crate) fn fkm_each(
+    geometry: &Geometry,
+    joints: &[Joints],
+) -> Vec<Result<Pose, par4_model::ModelError>> {
+    use rayon::prelude::*;
+    let model = geometry.kinematics();
+    joints
+        .par_iter()
+        .with_min_len(64)
+        .map(|q| model.fkm_cold(q))
         .collect()
 }
 

@@ -2,9 +2,9 @@
 //! nominal, Levenberg-Marquardt, and the analysis at the optimum.
 
 use faer::Mat;
-use par4_model::{Geometry, Joints, Pose};
+use par4_model::{Geometry, Joints, ModelError, Pose};
 
-use crate::distances::{DistanceProblem, cold_poses};
+use crate::distances::{DistanceProblem, fkm_each};
 use crate::identifiability::{
     DEFAULT_RANK_RCOND, Identifiability, Uncertainty, analyse_identifiability, analyse_solution,
 };
@@ -149,7 +149,8 @@ pub struct Identification {
     pub pairs: Vec<(usize, usize)>,
     /// D^r: distances between the measured points.
     pub measured_distances: Vec<f64>,
-    /// D^n under the nominal geometry.
+    /// D^n under the nominal geometry (NaN for a pair with a row the nominal cannot assemble;
+    /// `before` is then over the other pairs).
     pub model_distances_before: Vec<f64>,
     /// D^n under the identified geometry.
     pub model_distances_after: Vec<f64>,
@@ -172,6 +173,12 @@ pub struct Identification {
     pub restart: Option<Restart>,
     /// The first stage of a two-stage identification ([`Start::Inverse`]).
     pub inverse_stage: Option<InverseStage>,
+    /// Rows no geometry along the way could assemble (neither the nominal nor the estimate
+    /// that started the solve), with the reason: they are in no pair, and their `poses` are
+    /// NaN. Empty when every row was used.
+    pub excluded: Vec<crate::ExcludedRow>,
+    /// Pairs left out because they touch an excluded row (`pairs` holds the others).
+    pub dropped_pairs: usize,
 }
 
 impl Identification {
@@ -250,10 +257,48 @@ pub fn identify_distances(
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
+    let n = options.selection.len();
+    validate_inputs(joints, points, pairs, 1, n)?;
+    let nominal_poses = fkm_each(nominal, joints);
+    let first_failure = nominal_poses
+        .iter()
+        .enumerate()
+        .find_map(|(k, pose)| pose.as_ref().err().map(|e| (k, e.clone())));
+    if let Some((first, source)) = first_failure {
+        return match options.start {
+            // The nested solve follows every row from its pose under the nominal.
+            Start::Nominal => Err(IdentifyError::Model {
+                index: first,
+                id: ids.get(first).cloned().flatten(),
+                source,
+            }),
+            Start::Inverse => identify_partly_assembled(
+                nominal,
+                joints,
+                points,
+                ids,
+                pairs,
+                options,
+                nominal_poses,
+            ),
+        };
+    }
+    let start: Vec<Pose> = nominal_poses.into_iter().flatten().collect();
+    identify_assembled(nominal, joints, points, ids, pairs, options, start)
+}
+
+/// [`identify_distances`] when the nominal assembles every row.
+fn identify_assembled(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    start: Vec<Pose>,
+) -> Result<Identification, IdentifyError> {
     let selection = &options.selection;
     let n = selection.len();
-    validate_inputs(joints, points, pairs, 1, n)?;
-    let start = cold_poses(nominal, joints, ids)?;
     let nominal_poses = start.clone();
     let x0 = selection.extract(nominal);
     let streamed = options.distance_solver.streams(pairs.len(), n);
@@ -286,31 +331,8 @@ pub fn identify_distances(
         (before, first)
     } else {
         let mut problem = DistanceProblem::new(nominal, selection, joints, start, pairs, points);
-        let m = pairs.len();
-
-        let mut residuals_before = vec![0.0; m];
-        problem.residuals(&x0, &mut residuals_before).map_err(|_| {
-            IdentifyError::Invalid(
-                "the nominal geometry cannot be evaluated at the measured joints".into(),
-            )
-        })?;
-        jacobian = Mat::<f64>::zeros(m, n);
-        problem.jacobian(&x0, jacobian.as_mut()).map_err(|_| {
-            IdentifyError::Invalid("a pose of the nominal geometry is singular".into())
-        })?;
-        let identifiability_before = analyse_identifiability(
-            jacobian.as_ref(),
-            &selection.columns(),
-            nominal,
-            options.rank_rcond,
-        );
-        identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
-        let before = Before {
-            nominal: *nominal,
-            model_distances: problem_distances(&residuals_before, problem.measured()),
-            stats: ResidualStats::of(&residuals_before),
-            identifiability: identifiability_before,
-        };
+        jacobian = Mat::<f64>::zeros(pairs.len(), n);
+        let before = before_dense(&mut problem, &x0, nominal, options, &mut jacobian)?;
 
         let first = match first_stage() {
             Some((geometry, poses)) => {
@@ -391,6 +413,273 @@ pub fn identify_distances(
     }
 }
 
+/// The state at the nominal of a dense problem built at the nominal: distances, residual
+/// statistics and identifiability (a rank-deficient selection is refused here, before the
+/// solve, unless allowed). Leaves the Jacobian at the nominal in `jacobian`.
+fn before_dense(
+    problem: &mut DistanceProblem<'_>,
+    x0: &[f64],
+    nominal: &Geometry,
+    options: &IdentifyOptions,
+    jacobian: &mut Mat<f64>,
+) -> Result<Before, IdentifyError> {
+    let mut residuals_before = vec![0.0; problem.residual_count()];
+    problem.residuals(x0, &mut residuals_before).map_err(|_| {
+        IdentifyError::Invalid(
+            "the nominal geometry cannot be evaluated at the measured joints".into(),
+        )
+    })?;
+    problem
+        .jacobian(x0, jacobian.as_mut())
+        .map_err(|_| IdentifyError::Invalid("a pose of the nominal geometry is singular".into()))?;
+    let identifiability = analyse_identifiability(
+        jacobian.as_ref(),
+        &options.selection.columns(),
+        nominal,
+        options.rank_rcond,
+    );
+    identifiability.refuse_unless(options.solver.allow_rank_deficient)?;
+    Ok(Before {
+        nominal: *nominal,
+        model_distances: problem_distances(&residuals_before, problem.measured()),
+        stats: ResidualStats::of(&residuals_before),
+        identifiability,
+    })
+}
+
+/// The rows, points, ids and pairs of a campaign restricted to `rows` (in order), the pairs
+/// renumbered, and the original index of each kept pair.
+struct SubCampaign {
+    joints: Vec<Joints>,
+    points: Vec<[f64; 3]>,
+    ids: Vec<Option<String>>,
+    pairs: Vec<(usize, usize)>,
+    kept_pairs: Vec<usize>,
+}
+
+impl SubCampaign {
+    fn of(
+        rows: &[usize],
+        joints: &[Joints],
+        points: &[[f64; 3]],
+        ids: &[Option<String>],
+        pairs: &[(usize, usize)],
+    ) -> Self {
+        let mut renumbered = vec![usize::MAX; joints.len()];
+        for (j, &k) in rows.iter().enumerate() {
+            renumbered[k] = j;
+        }
+        let (mut kept_pairs, mut sub_pairs) = (Vec::new(), Vec::new());
+        for (p, &(a, b)) in pairs.iter().enumerate() {
+            let (ja, jb) = (renumbered[a], renumbered[b]);
+            if ja != usize::MAX && jb != usize::MAX {
+                kept_pairs.push(p);
+                sub_pairs.push((ja, jb));
+            }
+        }
+        Self {
+            joints: rows.iter().map(|&k| joints[k]).collect(),
+            points: rows.iter().map(|&k| points[k]).collect(),
+            ids: rows
+                .iter()
+                .map(|&k| ids.get(k).cloned().flatten())
+                .collect(),
+            pairs: sub_pairs,
+            kept_pairs,
+        }
+    }
+}
+
+/// [`identify_distances`] (two-stage) when the nominal cannot assemble some rows. The inverse
+/// stage needs no FKM of those rows; the distance solve then starts from its estimate and
+/// uses every row that estimate assembles. The rest are excluded and listed, with the pairs
+/// that touch them. The state before is that of the nominal over the pairs it can evaluate.
+fn identify_partly_assembled(
+    nominal: &Geometry,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    ids: &[Option<String>],
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    nominal_poses: Vec<Result<Pose, ModelError>>,
+) -> Result<Identification, IdentifyError> {
+    let selection = &options.selection;
+    let n = selection.len();
+    let unassembled: Vec<usize> = (0..joints.len())
+        .filter(|&k| nominal_poses[k].is_err())
+        .collect();
+    let first = unassembled[0];
+    let describe_first = || {
+        let id = ids.get(first).cloned().flatten();
+        format!(
+            "{} of {} measurements cannot be assembled by the nominal geometry (the first, row {first}{}: {})",
+            unassembled.len(),
+            joints.len(),
+            id.map(|id| format!(" `{id}`")).unwrap_or_default(),
+            nominal_poses[first]
+                .as_ref()
+                .err()
+                .map(ToString::to_string)
+                .unwrap_or_default()
+        )
+    };
+    let inverse = crate::inverse::identify_inverse_from(
+        nominal,
+        joints,
+        points,
+        ids,
+        &inverse_stage_options(options),
+        crate::LinearSolver::Schur,
+        nominal_poses.clone(),
+    )
+    .map_err(|e| {
+        IdentifyError::Invalid(format!(
+            "{}, and the inverse stage, which could have started the solve elsewhere, failed: {e}",
+            describe_first()
+        ))
+    })?;
+    // Even an inverse stage that ran out of iterations is a better start than the nominal,
+    // which cannot start those rows at all: the distance solve judges it (its termination is
+    // in `inverse_stage`).
+    let mut used = Vec::with_capacity(joints.len());
+    let mut start_poses = Vec::with_capacity(joints.len());
+    let mut excluded = Vec::new();
+    for (k, pose) in inverse.assemble_each(joints).into_iter().enumerate() {
+        match pose {
+            Ok(pose) => {
+                used.push(k);
+                start_poses.push(pose);
+            }
+            Err(e) => excluded.push(crate::ExcludedRow {
+                index: k,
+                id: ids.get(k).cloned().flatten(),
+                reason: match &nominal_poses[k] {
+                    Err(nominal_error) => format!(
+                        "neither the nominal ({nominal_error}) nor the inverse stage's estimate ({e}) assembles it"
+                    ),
+                    Ok(_) => format!("the inverse stage's estimate does not assemble it ({e})"),
+                },
+            }),
+        }
+    }
+    let sub = SubCampaign::of(&used, joints, points, ids, pairs);
+    validate_inputs(&sub.joints, &sub.points, &sub.pairs, 1, n)?;
+    let streamed = options.distance_solver.streams(sub.pairs.len(), n);
+
+    // Before: the nominal over the rows it assembles, among those used.
+    let at_nominal: Vec<usize> = (0..used.len())
+        .filter(|&j| nominal_poses[used[j]].is_ok())
+        .collect();
+    let nominal_sub = SubCampaign::of(&at_nominal, &sub.joints, &sub.points, &sub.ids, &sub.pairs);
+    if nominal_sub.pairs.len() < n {
+        return Err(IdentifyError::Invalid(format!(
+            "{}: only {} pairs are left between rows it assembles, too few to judge the nominal by",
+            describe_first(),
+            nominal_sub.pairs.len()
+        )));
+    }
+    let nominal_start: Vec<Pose> = at_nominal
+        .iter()
+        .filter_map(|&j| nominal_poses[used[j]].clone().ok())
+        .collect();
+    let x0 = selection.extract(nominal);
+    let before_over_assembled = if streamed {
+        let mut problem = StreamedDistanceProblem::new(
+            nominal,
+            selection,
+            &nominal_sub.joints,
+            nominal_start,
+            &nominal_sub.pairs,
+            &nominal_sub.points,
+        );
+        crate::streamed::before(&mut problem, &x0, nominal, options)?
+    } else {
+        let mut problem = DistanceProblem::new(
+            nominal,
+            selection,
+            &nominal_sub.joints,
+            nominal_start,
+            &nominal_sub.pairs,
+            &nominal_sub.points,
+        );
+        let mut jacobian = Mat::<f64>::zeros(nominal_sub.pairs.len(), n);
+        before_dense(&mut problem, &x0, nominal, options, &mut jacobian)?
+    };
+    let mut model_distances = vec![f64::NAN; sub.pairs.len()];
+    for (d, &p) in before_over_assembled
+        .model_distances
+        .iter()
+        .zip(&nominal_sub.kept_pairs)
+    {
+        model_distances[p] = *d;
+    }
+    let before = Before {
+        model_distances,
+        ..before_over_assembled
+    };
+
+    let stage = InverseStage {
+        termination: inverse.report.termination,
+        iterations: inverse.report.iterations,
+        before: inverse.before,
+        after: inverse.after,
+        excluded: inverse.excluded.clone(),
+        not_used: None,
+    };
+    let x1 = selection.extract(&inverse.geometry);
+    let mut result = if streamed {
+        let problem = StreamedDistanceProblem::new(
+            &inverse.geometry,
+            selection,
+            &sub.joints,
+            start_poses,
+            &sub.pairs,
+            &sub.points,
+        );
+        crate::streamed::solve_and_finish(problem, &x1, &before, &sub.pairs, options)?
+    } else {
+        let problem = DistanceProblem::new(
+            &inverse.geometry,
+            selection,
+            &sub.joints,
+            start_poses,
+            &sub.pairs,
+            &sub.points,
+        );
+        let mut jacobian = Mat::<f64>::zeros(sub.pairs.len(), n);
+        solve_and_finish(problem, &x1, &before, options, &mut jacobian)?
+    };
+    // Back to the campaign's row numbers.
+    let nan_pose = Pose::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN);
+    let mut poses = vec![nan_pose; joints.len()];
+    for (j, &k) in used.iter().enumerate() {
+        poses[k] = result.poses[j];
+    }
+    result.poses = poses;
+    result.pairs = sub.kept_pairs.iter().map(|&p| pairs[p]).collect();
+    result.inverse_stage = Some(stage);
+    result.dropped_pairs = pairs.len() - result.pairs.len();
+    result.excluded = excluded;
+    Ok(result)
+}
+
+/// Iterations of the inverse stage per iteration of the distance solve allowed by
+/// `max_iterations`. Its iterations are closed form and cheap, and from far starts (+-8 mm and
+/// +-1 deg, poses over the whole workspace) some crawl along a curved valley for several
+/// hundred of them before converging: with the distance solve's 200, 4 of 1000 such campaigns
+/// ended the stage early and the distance solve from there failed.
+const INVERSE_STAGE_ITERATION_FACTOR: usize = 10;
+
+/// The options of the inverse stage of a two-stage identification.
+fn inverse_stage_options(options: &IdentifyOptions) -> IdentifyOptions {
+    let mut stage = options.clone();
+    stage.solver.max_iterations = options
+        .solver
+        .max_iterations
+        .saturating_mul(INVERSE_STAGE_ITERATION_FACTOR);
+    stage
+}
+
 /// The inverse formulation from the nominal, and the poses of its estimate assembled by the
 /// FKM under the estimated geometry (each started from the registered tracker point and theta
 /// of its row, so it lands in the assembly mode the measurement saw).
@@ -407,7 +696,7 @@ fn inverse_start(
         joints,
         points,
         ids,
-        options,
+        &inverse_stage_options(options),
         crate::LinearSolver::Schur,
         nominal_poses.iter().copied().map(Ok).collect(),
     ) {
@@ -545,6 +834,8 @@ fn solve_and_finish(
         poses: problem.poses().to_vec(),
         restart: None,
         inverse_stage: None,
+        excluded: Vec::new(),
+        dropped_pairs: 0,
     })
 }
 
@@ -585,22 +876,55 @@ pub fn identify_ikm(
         options,
         crate::LinearSolver::Schur,
     )?;
-    let before_poses = cold_poses(nominal, joints, ids)?;
-    let poses = inverse.assemble(joints, ids)?;
-    let measured = crate::measured_distances(points, pairs);
+    // Distances by FKM of the measured joints: rows the identified geometry cannot assemble
+    // leave the comparison with their pairs (listed in `excluded`); pairs with a row the
+    // nominal cannot assemble have no distance before (NaN, left out of its statistics).
+    let nan_pose = Pose::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN);
+    let before_poses: Vec<Pose> = fkm_each(nominal, joints)
+        .into_iter()
+        .map(|pose| pose.unwrap_or(nan_pose))
+        .collect();
+    let mut excluded = Vec::new();
+    let poses: Vec<Pose> = inverse
+        .assemble_each(joints)
+        .into_iter()
+        .enumerate()
+        .map(|(k, pose)| {
+            pose.unwrap_or_else(|e| {
+                excluded.push(crate::ExcludedRow {
+                    index: k,
+                    id: ids.get(k).cloned().flatten(),
+                    reason: format!("the identified geometry does not assemble it ({e})"),
+                });
+                nan_pose
+            })
+        })
+        .collect();
+    let kept: Vec<(usize, usize)> = pairs
+        .iter()
+        .copied()
+        .filter(|&(a, b)| poses[a].x.is_finite() && poses[b].x.is_finite())
+        .collect();
+    let measured = crate::measured_distances(points, &kept);
     let model_distances = |poses: &[Pose]| -> Vec<f64> {
-        pairs
-            .iter()
+        kept.iter()
             .map(|&(a, b)| crate::distances::distance(poses[a].position(), poses[b].position()))
             .collect()
     };
     let (before, after) = (model_distances(&before_poses), model_distances(&poses));
-    let diff = |d: &[f64]| -> Vec<f64> { d.iter().zip(&measured).map(|(a, b)| a - b).collect() };
+    let diff = |d: &[f64]| -> Vec<f64> {
+        d.iter()
+            .zip(&measured)
+            .map(|(a, b)| a - b)
+            .filter(|r| r.is_finite())
+            .collect()
+    };
     let identification = Identification {
         nominal: *nominal,
         geometry: inverse.geometry,
         selection: options.selection.clone(),
-        pairs: pairs.to_vec(),
+        dropped_pairs: pairs.len() - kept.len(),
+        pairs: kept,
         before: ResidualStats::of(&diff(&before)),
         after: ResidualStats::of(&diff(&after)),
         measured_distances: measured,
@@ -613,6 +937,7 @@ pub fn identify_ikm(
         poses,
         restart: None,
         inverse_stage: None,
+        excluded,
     };
     Ok(IkmIdentification {
         identification,

@@ -23,7 +23,7 @@
 //! slower (`docs/performance.md`) and kept as an independent check.
 
 use faer::Mat;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
 use rayon::prelude::*;
 
@@ -97,9 +97,16 @@ const ROUND_ITERATIONS: usize = 25;
 
 /// The theta scan: a step of 1 deg over a full turn, then golden-section refinement.
 const THETA_SCAN_STEPS: usize = 360;
+const THETA_SCAN_STEP: f64 = std::f64::consts::TAU / THETA_SCAN_STEPS as f64;
 
 /// Points whose fit is worse than this many times the median point's are scanned.
 const OUTLIER_RATIO: f64 = 25.0;
+
+/// A row whose position discrepancy (the squared displacement of its measured point that would
+/// make it fit) exceeds this many times the median row's is a misfit: solved again, and
+/// left out as a blunder if it stays one. Ten times the median length: near the parallel
+/// singularities the remaining errors of K reach 5 times it on sound rows.
+const MISFIT_RATIO: f64 = 100.0;
 
 /// A theta moves only when its fit improves this much: far more than the refinement's
 /// rounding, and enough that a point which already fits is never touched.
@@ -114,6 +121,22 @@ impl InverseIdentification {
         joints: &[Joints],
         ids: &[Option<String>],
     ) -> Result<Vec<Pose>, IdentifyError> {
+        self.assemble_each(joints)
+            .into_iter()
+            .enumerate()
+            .map(|(k, pose)| {
+                pose.map_err(|source| IdentifyError::Model {
+                    index: k,
+                    id: ids.get(k).cloned().flatten(),
+                    source,
+                })
+            })
+            .collect()
+    }
+
+    /// [`Self::assemble`] row by row: the pose of each row, or why the identified geometry
+    /// cannot assemble it.
+    pub fn assemble_each(&self, joints: &[Joints]) -> Vec<Result<Pose, par4_model::ModelError>> {
         let model = self.geometry.kinematics();
         let mut guesses: Vec<Option<Pose>> = vec![None; joints.len()];
         for (j, &k) in self.used_rows.iter().enumerate() {
@@ -122,18 +145,10 @@ impl InverseIdentification {
             }
         }
         joints
-            .iter()
+            .par_iter()
             .zip(guesses)
-            .enumerate()
-            .map(|(k, (q, guess))| {
-                guess
-                    .map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess))
-                    .map_err(|source| IdentifyError::Model {
-                        index: k,
-                        id: ids.get(k).cloned().flatten(),
-                        source,
-                    })
-            })
+            .with_min_len(64)
+            .map(|(q, guess)| guess.map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess)))
             .collect()
     }
 }
@@ -148,6 +163,7 @@ fn chain_weights(nominal: &Geometry) -> [f64; 4] {
 const CHUNK: usize = 256;
 
 /// The problem: fixed data and the current linearisation.
+#[derive(Clone)]
 struct InverseProblem<'a> {
     base: [f64; PARAMETER_COUNT],
     selection: &'a ParameterSelection,
@@ -160,6 +176,7 @@ struct InverseProblem<'a> {
 }
 
 /// Everything a Levenberg-Marquardt step needs, accumulated at one iterate.
+#[derive(Clone)]
 struct Normal {
     /// Shared-shared block of J^T J (shared x shared, row-major, full).
     hss: Vec<f64>,
@@ -312,6 +329,152 @@ impl InverseProblem<'_> {
         }
     }
 
+    /// The 4 residuals of point k at `position` and plate rotation theta under `model`.
+    fn point_residuals(
+        &self,
+        model: &par4_model::Kinematics,
+        position: &Vector3<f64>,
+        theta: f64,
+        k: usize,
+    ) -> Option<[f64; 4]> {
+        let q = model
+            .ikm(&Pose::new(position.x, position.y, position.z, theta))
+            .ok()?;
+        Some(std::array::from_fn(|i| {
+            self.weights[i] * wrap(self.joints[k].0[i] - q.0[i])
+        }))
+    }
+
+    /// Per point, the squared length (mm^2) of the displacement of its measured position that
+    /// would make its joints fit exactly at x (with theta free as well): its misfit in the
+    /// tracker's units. Joint residuals alone do not compare across poses, because the same
+    /// tracker error moves the joints by dq/dx, which grows near the serial singularities.
+    /// Infinite for a point that cannot be evaluated.
+    fn position_discrepancies(&self, x: &[f64]) -> Vec<f64> {
+        let Some(geometry) = self.geometry(x) else {
+            return vec![f64::INFINITY; self.points.len()];
+        };
+        let model = geometry.kinematics();
+        let [r, ..] = self.frame(x);
+        let origin = self.origin(x);
+        (0..self.points.len())
+            .into_par_iter()
+            .with_min_len(64)
+            .map(|k| {
+                let pose = self.pose(x, &r, &origin, k);
+                let Ok(q) = model.ikm(&pose) else {
+                    return f64::INFINITY;
+                };
+                let dfdx = model.closure_jacobian_pose(&pose, &q);
+                let dfdq = model.closure_jacobian_joints(&pose, &q);
+                // Residual change per pose change: w_i dIKM_i/dp = -w_i (df_i/dp) / (df_i/dq_i).
+                let sensitivity =
+                    Matrix4::from_fn(|i, j| -self.weights[i] * dfdx[(i, j)] / dfdq[i]);
+                let residual =
+                    Vector4::from_fn(|i, _| self.weights[i] * wrap(self.joints[k].0[i] - q.0[i]));
+                match sensitivity.lu().solve(&residual) {
+                    Some(dp) if dp.iter().all(|v| v.is_finite()) => {
+                        dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
+                    }
+                    _ => f64::INFINITY,
+                }
+            })
+            .collect()
+    }
+
+    /// Moves each theta to the best fit of its own point for the shared unknowns of x (a few
+    /// one-dimensional Gauss-Newton steps, each kept only when it lowers that point's cost),
+    /// updating `residuals`. With K far off, the thetas and K are coupled along a long curved
+    /// valley in which the joint step crawls; fitting the thetas out of it (as variable
+    /// projection does) leaves the joint step the shared unknowns to move.
+    fn polish_thetas(&self, x: &mut [f64], residuals: &mut [f64]) {
+        let Some(geometry) = self.geometry(x) else {
+            return;
+        };
+        let model = geometry.kinematics();
+        let [r, ..] = self.frame(x);
+        let origin = self.origin(x);
+        let ns = self.shared;
+        let rotation0 = self.rotation0;
+        let cost = |v: &[f64; 4]| v.iter().map(|e| e * e).sum::<f64>();
+        x[ns..]
+            .par_iter_mut()
+            .zip(residuals.par_chunks_mut(4))
+            .enumerate()
+            .with_min_len(64)
+            .for_each(|(k, (theta, res))| {
+                let position = r * (rotation0 * Vector3::from(self.points[k])) + origin;
+                let mut current: [f64; 4] = [res[0], res[1], res[2], res[3]];
+                for _ in 0..3 {
+                    let h = 1e-7;
+                    let Some(ahead) = self.point_residuals(&model, &position, *theta + h, k) else {
+                        break;
+                    };
+                    let slope: [f64; 4] = std::array::from_fn(|i| (ahead[i] - current[i]) / h);
+                    let curvature = cost(&slope);
+                    if !(curvature > 0.0) {
+                        break;
+                    }
+                    let delta = -(0..4).map(|i| slope[i] * current[i]).sum::<f64>() / curvature;
+                    let mut fraction = 1.0;
+                    let mut moved = false;
+                    for _ in 0..4 {
+                        let trial = *theta + fraction * delta;
+                        if let Some(v) = self.point_residuals(&model, &position, trial, k)
+                            && cost(&v) < cost(&current)
+                        {
+                            (*theta, current, moved) = (trial, v, true);
+                            break;
+                        }
+                        fraction *= 0.5;
+                    }
+                    if !moved || delta.abs() < 1e-12 {
+                        break;
+                    }
+                }
+                res.copy_from_slice(&current);
+            });
+    }
+
+    /// The best plate rotation of point k at `position` under `model`: a scan over a full
+    /// turn, then golden-section refinement around the best sample. Its cost is infinite when
+    /// no rotation puts the point within reach.
+    fn best_theta(
+        &self,
+        model: &par4_model::Kinematics,
+        position: &Vector3<f64>,
+        k: usize,
+    ) -> (f64, f64) {
+        let step = THETA_SCAN_STEP;
+        let (mut best, mut best_cost) = (0.0, f64::INFINITY);
+        for s in 0..THETA_SCAN_STEPS {
+            let theta = -std::f64::consts::PI + s as f64 * step;
+            let c = self.point_cost(model, position, theta, k);
+            if c < best_cost {
+                (best, best_cost) = (theta, c);
+            }
+        }
+        if !best_cost.is_finite() {
+            return (best, best_cost);
+        }
+        let (mut lo, mut hi) = (best - step, best + step);
+        let g = 0.5 * (5f64.sqrt() - 1.0);
+        for _ in 0..60 {
+            let (a, b) = (hi - g * (hi - lo), lo + g * (hi - lo));
+            if self.point_cost(model, position, a, k) < self.point_cost(model, position, b, k) {
+                hi = b;
+            } else {
+                lo = a;
+            }
+        }
+        let refined = 0.5 * (lo + hi);
+        let refined_cost = self.point_cost(model, position, refined, k);
+        if refined_cost < best_cost {
+            (best, best_cost) = (refined, refined_cost);
+        }
+        (best, best_cost)
+    }
+
     /// Scans every theta over a full turn at the current K and frame and moves those whose
     /// best fit is much better than their current one. Returns how many moved.
     fn reseat_thetas(&self, x: &mut [f64]) -> usize {
@@ -335,38 +498,23 @@ impl InverseProblem<'_> {
             .with_min_len(64)
             .map(|k| {
                 let cost = costs[k];
+                let current = x[ns + k];
                 // Points that fit like the bulk are where they belong; only misfits are scanned.
                 if !(cost > floor) {
                     return None;
                 }
-                let position = position(k);
-                let current = x[ns + k];
-                let step = std::f64::consts::TAU / THETA_SCAN_STEPS as f64;
-                let (mut best, mut best_cost) = (current, cost);
-                for s in 0..THETA_SCAN_STEPS {
-                    let theta = -std::f64::consts::PI + s as f64 * step;
-                    let c = self.point_cost(&model, &position, theta, k);
-                    if c < best_cost {
-                        (best, best_cost) = (theta, c);
+                let (best, best_cost) = self.best_theta(&model, &position(k), k);
+                // Near the edge of the workspace only a sliver of rotations is within reach,
+                // which the scan can step over; the FKM of the joints under the current
+                // geometry lands in it once the geometry is close. That rotation is the one
+                // the assembly-mode convention gives the measurement, so it is taken as soon
+                // as it fits better than the current one and lies in another basin.
+                if let Ok(pose) = model.fkm_cold(&self.joints[k]) {
+                    let assembled = self.point_cost(&model, &position(k), pose.theta, k);
+                    let elsewhere = wrap(pose.theta - current).abs() > THETA_SCAN_STEP;
+                    if elsewhere && assembled < cost.min(best_cost / RESEAT_GAIN) {
+                        return Some(pose.theta);
                     }
-                }
-                // Golden-section search on the bracket around the best sample.
-                let (mut lo, mut hi) = (best - step, best + step);
-                let g = 0.5 * (5f64.sqrt() - 1.0);
-                for _ in 0..60 {
-                    let (a, b) = (hi - g * (hi - lo), lo + g * (hi - lo));
-                    if self.point_cost(&model, &position, a, k)
-                        < self.point_cost(&model, &position, b, k)
-                    {
-                        hi = b;
-                    } else {
-                        lo = a;
-                    }
-                }
-                let refined = 0.5 * (lo + hi);
-                let refined_cost = self.point_cost(&model, &position, refined, k);
-                if refined_cost < best_cost {
-                    (best, best_cost) = (refined, refined_cost);
                 }
                 (best_cost < RESEAT_GAIN * cost).then_some(best)
             })
@@ -659,7 +807,9 @@ impl SparseCholesky {
 ///
 /// The frame starts from the registration of the measured points onto the nominal FKM
 /// positions, and each theta_k from the nominal FKM. Rows that the nominal cannot assemble, or
-/// whose registered point the nominal IKM cannot reach, are left out and listed in `excluded`.
+/// whose registered point the nominal IKM cannot reach, wait: once the solve without them has
+/// converged, those within reach of its geometry at some theta (the best of a full scan) join
+/// and the solve resumes. The rest are left out and listed in `excluded`, with the reason.
 pub fn identify_inverse(
     nominal: &Geometry,
     joints: &[Joints],
@@ -702,7 +852,9 @@ pub(crate) fn identify_inverse_from(
     let ns = n + 6;
     let id_of = |k: usize| ids.get(k).cloned().flatten();
     let model = nominal.kinematics();
-    let mut excluded = Vec::new();
+    // Rows with no start under the nominal wait: the solve without them may bring a geometry
+    // under which they are within reach (`admit_pending`). Those it does not are excluded.
+    let mut pending = Vec::new();
     let mut start_poses = Vec::with_capacity(joints.len());
     let mut rows = Vec::with_capacity(joints.len());
     for (k, found) in nominal_poses.into_iter().enumerate() {
@@ -711,7 +863,7 @@ pub(crate) fn identify_inverse_from(
                 start_poses.push(p);
                 rows.push(k);
             }
-            Err(e) => excluded.push(ExcludedRow {
+            Err(e) => pending.push(ExcludedRow {
                 index: k,
                 id: id_of(k),
                 reason: format!("the nominal FKM fails: {e}"),
@@ -728,7 +880,6 @@ pub(crate) fn identify_inverse_from(
     let model_points: Vec<[f64; 3]> = start_poses.iter().map(|p| p.position()).collect();
     let measured: Vec<[f64; 3]> = rows.iter().map(|&k| points[k]).collect();
     let registration = register_points(&measured, &model_points)?.transform;
-    // Rows whose registered point the nominal IKM cannot reach have no residual at the start.
     let mut used = Vec::with_capacity(rows.len());
     let mut thetas = Vec::with_capacity(rows.len());
     for (j, &k) in rows.iter().enumerate() {
@@ -739,7 +890,7 @@ pub(crate) fn identify_inverse_from(
                 used.push(k);
                 thetas.push(start_poses[j].theta);
             }
-            Err(e) => excluded.push(ExcludedRow {
+            Err(e) => pending.push(ExcludedRow {
                 index: k,
                 id: id_of(k),
                 reason: format!(
@@ -748,7 +899,7 @@ pub(crate) fn identify_inverse_from(
             }),
         }
     }
-    excluded.sort_by_key(|e| e.index);
+    pending.sort_by_key(|e| e.index);
     let m = 4 * used.len();
     if m < ns + used.len() {
         return Err(IdentifyError::TooFewResiduals {
@@ -786,73 +937,86 @@ pub(crate) fn identify_inverse_from(
         reduced_analysis(&normal, &residuals, &columns, nominal, options).0;
     identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
 
-    let mut sparse = match linear_solver {
-        LinearSolver::Schur => None,
-        LinearSolver::SparseCholesky => Some(SparseCholesky::new(ns, used.len())?),
-    };
-    let mut solve = |normal: &Normal, ds: &[f64], dt: &[f64], mu: f64, step: &mut [f64]| {
-        match sparse.as_mut() {
-            None => schur_step(normal, ds, dt, mu, step),
-            Some(solver) => solver.step(normal, ds, dt, mu, step),
-        }
-    };
-    // Each theta_k is a one-dimensional unknown with more than one local fit when the geometry
-    // is far off (a +-1 deg error can move theta by 25 deg), and a theta on the wrong one
-    // leaves the solve crawling. So the solve runs in rounds of at most ROUND_ITERATIONS;
-    // between rounds a global scan of the worst-fitting thetas moves those that have a much
-    // better fit elsewhere. The run ends when a round converges and no theta moves.
-    let budget = options.solver.max_iterations.max(1);
-    let mut round_cap = ROUND_ITERATIONS.min(budget);
-    let (mut x, mut report) = levenberg_marquardt_sparse(
-        &problem, x0, residuals, normal, options, round_cap, &mut solve,
-    );
-    let mut reseated_thetas = 0;
-    loop {
-        let remaining = budget.saturating_sub(report.iterations);
-        let changed = problem.reseat_thetas(&mut x);
-        reseated_thetas += changed;
-        let resume = match report.termination {
-            t if t.converged() => changed > 0,
-            Termination::MaxIterations => true,
-            _ => changed > 0,
-        };
-        if !resume || remaining == 0 {
-            if remaining == 0 && !report.termination.converged() {
-                report.termination = Termination::MaxIterations;
-            }
-            break;
-        }
-        round_cap = ROUND_ITERATIONS.min(remaining);
-        let mut residuals = vec![0.0; m];
-        let mut normal = Normal::new(ns, used.len());
-        if problem
-            .residuals(&x, &mut residuals)
-            .and_then(|()| problem.normal_equations(&x, &residuals, &mut normal))
-            .is_none()
-        {
-            break;
-        }
-        let (x_next, next) = levenberg_marquardt_sparse(
-            &problem,
-            x.clone(),
+    // The solve polishes the thetas after every step, which rescues starts that crawl along
+    // the K-theta valley but now and then settles elsewhere; a result with misfit rows is
+    // solved again without it, and the better fit of the two is kept.
+    let first = solve_with_pending(
+        problem.clone(),
+        x0.clone(),
+        residuals.clone(),
+        normal.clone(),
+        used.clone(),
+        pending.clone(),
+        joints,
+        points,
+        options,
+        linear_solver,
+        true,
+    )?;
+    let solved = if first.misfit() {
+        let mut best = first;
+        let second = solve_with_pending(
+            problem,
+            x0,
             residuals,
             normal,
+            used,
+            pending,
+            joints,
+            points,
             options,
-            round_cap,
-            &mut solve,
+            linear_solver,
+            false,
         );
-        report.iterations += next.iterations;
-        report.residual_evaluations += next.residual_evaluations;
-        report.failed_evaluations += next.failed_evaluations;
-        report.rejected_steps += next.rejected_steps;
-        // The first entry repeats the last cost of the previous round.
-        report
-            .cost_history
-            .extend_from_slice(&next.cost_history[1..]);
-        report.termination = next.termination;
-        report.final_sum_of_squares = next.final_sum_of_squares;
-        x = x_next;
+        if let Ok(second) = second
+            && second.better_than(&best)
+        {
+            best = second;
+        }
+        // Still misfit rows: solve without them, from the better result, and let them back
+        // in where they fit its geometry (a theta in a wrong fit is found again from the
+        // FKM of its joints there). Those that still do not fit are blunders, listed.
+        let third = if best.misfit() {
+            best.without_misfits(joints, points).and_then(|start| {
+                solve_with_pending(
+                    start.problem,
+                    start.x,
+                    start.residuals,
+                    start.normal,
+                    start.used,
+                    start.pending,
+                    joints,
+                    points,
+                    options,
+                    linear_solver,
+                    true,
+                )
+                .ok()
+            })
+        } else {
+            None
+        };
+        if let Some(third) = third
+            && third.better_than(&best)
+        {
+            best = third;
+        }
+        best
+    } else {
+        first
+    };
+    let Solved {
+        problem,
+        x,
+        mut report,
+        reseated_thetas,
+        used,
+        mut excluded,
+    } = solved;
+    for row in &mut excluded {
+        row.id = id_of(row.index);
     }
+    let m = 4 * used.len();
     let geometry = problem
         .geometry(&x)
         .ok_or_else(|| IdentifyError::Invalid("the identified geometry is not valid".into()))?;
@@ -893,6 +1057,381 @@ pub(crate) fn identify_inverse_from(
         linear_solver,
         reseated_thetas,
     })
+}
+
+/// A start of [`solve_with_pending`].
+struct Restart<'a> {
+    problem: InverseProblem<'a>,
+    x: Vec<f64>,
+    residuals: Vec<f64>,
+    normal: Normal,
+    used: Vec<usize>,
+    pending: Vec<ExcludedRow>,
+}
+
+/// A solve of the inverse problem with its pending rows admitted where they fit.
+struct Solved<'a> {
+    problem: InverseProblem<'a>,
+    x: Vec<f64>,
+    report: LmReport,
+    reseated_thetas: usize,
+    used: Vec<usize>,
+    excluded: Vec<ExcludedRow>,
+}
+
+impl<'a> Solved<'a> {
+    /// Per used row, its position discrepancy (mm^2).
+    fn point_costs(&self) -> Vec<f64> {
+        self.problem.position_discrepancies(&self.x)
+    }
+
+    /// Not converged, or some row fits far worse than the median row, in the tracker's units
+    /// (the mark of a theta, or of K, in a wrong local fit; or of a blunder in the data).
+    fn misfit(&self) -> bool {
+        if !self.report.termination.converged() {
+            return true;
+        }
+        let mut costs = self.point_costs();
+        costs.sort_by(f64::total_cmp);
+        let median = costs[costs.len() / 2];
+        costs
+            .last()
+            .is_some_and(|&worst| !(worst <= MISFIT_RATIO * median.max(1e-24)))
+    }
+
+    /// A start without the misfit rows: the result with their thetas taken out, and the
+    /// rows moved to the pending list (with the other rows still pending). None when there
+    /// is nothing to take out or too little would be left.
+    fn without_misfits(&self, joints: &[Joints], points: &[[f64; 3]]) -> Option<Restart<'a>> {
+        let costs = self.point_costs();
+        let mut sorted = costs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let ceiling = MISFIT_RATIO * sorted[sorted.len() / 2].max(1e-24);
+        let keep: Vec<usize> = (0..self.used.len())
+            .filter(|&j| costs[j] <= ceiling)
+            .collect();
+        let shared = self.problem.shared;
+        if keep.len() == self.used.len() || 3 * keep.len() < shared {
+            return None;
+        }
+        let mut pending = self.excluded.clone();
+        for (j, &k) in self.used.iter().enumerate() {
+            if !(costs[j] <= ceiling) {
+                pending.push(ExcludedRow {
+                    index: k,
+                    id: None,
+                    reason: format!(
+                        "it fits far worse than the other rows: its measured point would have to move {:.4} mm to fit, more than {} times the median row's",
+                        costs[j].sqrt(),
+                        MISFIT_RATIO.sqrt()
+                    ),
+                });
+            }
+        }
+        pending.sort_by_key(|row| row.index);
+        let used: Vec<usize> = keep.iter().map(|&j| self.used[j]).collect();
+        let problem = InverseProblem {
+            joints: used.iter().map(|&k| joints[k]).collect(),
+            points: used.iter().map(|&k| points[k]).collect(),
+            ..self.problem.clone()
+        };
+        let mut x = self.x[..shared].to_vec();
+        x.extend(keep.iter().map(|&j| self.x[shared + j]));
+        let mut residuals = vec![0.0; 4 * used.len()];
+        let mut normal = Normal::new(shared, used.len());
+        problem
+            .residuals(&x, &mut residuals)
+            .and_then(|()| problem.normal_equations(&x, &residuals, &mut normal))?;
+        Some(Restart {
+            problem,
+            x,
+            residuals,
+            normal,
+            used,
+            pending,
+        })
+    }
+
+    /// Converged where `other` did not, or with a lower mean cost per used row.
+    fn better_than(&self, other: &Self) -> bool {
+        let mean = |s: &Self| s.report.final_sum_of_squares / s.used.len().max(1) as f64;
+        match (
+            self.report.termination.converged(),
+            other.report.termination.converged(),
+        ) {
+            (true, false) => true,
+            (false, true) => false,
+            _ => mean(self) < mean(other),
+        }
+    }
+}
+
+/// Solves from x0, then admits the pending rows that fit the result and solves again with
+/// them; the rows still pending are excluded, each with the reason.
+#[allow(clippy::too_many_arguments)]
+fn solve_with_pending<'a>(
+    mut problem: InverseProblem<'a>,
+    x0: Vec<f64>,
+    residuals: Vec<f64>,
+    normal: Normal,
+    mut used: Vec<usize>,
+    mut pending: Vec<ExcludedRow>,
+    joints: &[Joints],
+    points: &[[f64; 3]],
+    options: &IdentifyOptions,
+    linear_solver: LinearSolver,
+    polish: bool,
+) -> Result<Solved<'a>, IdentifyError> {
+    let ns = problem.shared;
+    let budget = options.solver.max_iterations.max(1);
+    let (mut x, mut report, mut reseated_thetas) = solve_in_rounds(
+        &problem,
+        x0,
+        residuals,
+        normal,
+        options,
+        linear_solver,
+        budget,
+        polish,
+    )?;
+    // Why each row still waiting at the end is out, by row.
+    let mut admitted_but_not_added = Vec::new();
+    let mut tried = false;
+    if !pending.is_empty() && report.termination.converged() {
+        tried = true;
+        let admitted = problem.admit_pending(&x, &pending, joints, points);
+        if !admitted.is_empty() {
+            let (grown, x_grown, used_grown) = problem.grown(&x, &used, &admitted, joints, points);
+            let mut residuals = vec![0.0; 4 * used_grown.len()];
+            let mut normal = Normal::new(ns, used_grown.len());
+            let evaluated = grown
+                .residuals(&x_grown, &mut residuals)
+                .and_then(|()| grown.normal_equations(&x_grown, &residuals, &mut normal))
+                .is_some();
+            let remaining = budget.saturating_sub(report.iterations);
+            let admitted_rows: Vec<usize> = admitted.iter().map(|&(k, _)| k).collect();
+            if evaluated && remaining > 0 {
+                let (x_next, next, reseated) = solve_in_rounds(
+                    &grown,
+                    x_grown,
+                    residuals,
+                    normal,
+                    options,
+                    linear_solver,
+                    remaining,
+                    polish,
+                )?;
+                // The admitted rows joined the sum of squares: the history jumps there.
+                report.iterations += next.iterations;
+                report.residual_evaluations += next.residual_evaluations;
+                report.failed_evaluations += next.failed_evaluations;
+                report.rejected_steps += next.rejected_steps;
+                report.cost_history.extend_from_slice(&next.cost_history);
+                report.termination = next.termination;
+                report.final_sum_of_squares = next.final_sum_of_squares;
+                reseated_thetas += reseated;
+                x = x_next;
+                problem = grown;
+                used = used_grown;
+                pending.retain(|row| !admitted_rows.contains(&row.index));
+            } else {
+                admitted_but_not_added = admitted_rows;
+            }
+        }
+    }
+    let excluded: Vec<ExcludedRow> = pending
+        .into_iter()
+        .map(|mut row| {
+            row.reason.push_str(if !tried {
+                "; the solve without it did not converge, so it was not tried again"
+            } else if admitted_but_not_added.contains(&row.index) {
+                "; it is within reach of the identified geometry, but the solve could not \
+                 continue with it (not evaluable, or no iterations left)"
+            } else {
+                "; nor does it fit the identified geometry like the other rows, at any theta"
+            });
+            row
+        })
+        .collect();
+    Ok(Solved {
+        problem,
+        x,
+        report,
+        reseated_thetas,
+        used,
+        excluded,
+    })
+}
+
+/// The solve in rounds of at most ROUND_ITERATIONS, with a theta scan between rounds: each
+/// theta_k is a one-dimensional unknown with more than one local fit when the geometry is far
+/// off (a +-1 deg error can move theta by 25 deg), and a theta on the wrong one leaves the
+/// solve crawling. The run ends when a round converges and no theta moves. Returns the
+/// unknowns, the report and how many thetas the scans moved.
+fn solve_in_rounds(
+    problem: &InverseProblem<'_>,
+    x0: Vec<f64>,
+    residuals: Vec<f64>,
+    normal: Normal,
+    options: &IdentifyOptions,
+    linear_solver: LinearSolver,
+    budget: usize,
+    polish: bool,
+) -> Result<(Vec<f64>, LmReport, usize), IdentifyError> {
+    let ns = problem.shared;
+    let points = problem.points.len();
+    let m = 4 * points;
+    let mut sparse = match linear_solver {
+        LinearSolver::Schur => None,
+        LinearSolver::SparseCholesky => Some(SparseCholesky::new(ns, points)?),
+    };
+    let mut solve = |normal: &Normal, ds: &[f64], dt: &[f64], mu: f64, step: &mut [f64]| {
+        match sparse.as_mut() {
+            None => schur_step(normal, ds, dt, mu, step),
+            Some(solver) => solver.step(normal, ds, dt, mu, step),
+        }
+    };
+    let mut round_cap = ROUND_ITERATIONS.min(budget);
+    let (mut x, mut report) = levenberg_marquardt_sparse(
+        problem, x0, residuals, normal, options, round_cap, polish, &mut solve,
+    );
+    let mut reseated_thetas = 0;
+    loop {
+        let remaining = budget.saturating_sub(report.iterations);
+        let changed = problem.reseat_thetas(&mut x);
+        reseated_thetas += changed;
+        let resume = match report.termination {
+            t if t.converged() => changed > 0,
+            Termination::MaxIterations => true,
+            _ => changed > 0,
+        };
+        if !resume || remaining == 0 {
+            if remaining == 0 && !report.termination.converged() {
+                report.termination = Termination::MaxIterations;
+            }
+            break;
+        }
+        round_cap = ROUND_ITERATIONS.min(remaining);
+        let mut residuals = vec![0.0; m];
+        let mut normal = Normal::new(ns, points);
+        if problem
+            .residuals(&x, &mut residuals)
+            .and_then(|()| problem.normal_equations(&x, &residuals, &mut normal))
+            .is_none()
+        {
+            break;
+        }
+        let (x_next, next) = levenberg_marquardt_sparse(
+            problem,
+            x.clone(),
+            residuals,
+            normal,
+            options,
+            round_cap,
+            polish,
+            &mut solve,
+        );
+        report.iterations += next.iterations;
+        report.residual_evaluations += next.residual_evaluations;
+        report.failed_evaluations += next.failed_evaluations;
+        report.rejected_steps += next.rejected_steps;
+        // The first entry repeats the last cost of the previous round.
+        report
+            .cost_history
+            .extend_from_slice(&next.cost_history[1..]);
+        report.termination = next.termination;
+        report.final_sum_of_squares = next.final_sum_of_squares;
+        x = x_next;
+    }
+    Ok((x, report, reseated_thetas))
+}
+
+impl<'a> InverseProblem<'a> {
+    /// The pending rows that fit like the bulk under the geometry and frame of x, each with
+    /// its best theta, as (row, theta). Candidates for theta: the plate rotation of the FKM of
+    /// its joints under that geometry (at a good geometry the one the measurement saw, even
+    /// where only a sliver of rotations is within reach), and the best of a full scan.
+    fn admit_pending(
+        &self,
+        x: &[f64],
+        pending: &[ExcludedRow],
+        joints: &[Joints],
+        points: &[[f64; 3]],
+    ) -> Vec<(usize, f64)> {
+        let Some(geometry) = self.geometry(x) else {
+            return Vec::new();
+        };
+        let model = geometry.kinematics();
+        let [r, ..] = self.frame(x);
+        let origin = self.origin(x);
+        let position_of = |point: [f64; 3]| r * (self.rotation0 * Vector3::from(point)) + origin;
+        let mut bulk = self.position_discrepancies(x);
+        bulk.sort_by(f64::total_cmp);
+        // A row that fits far worse than the median row is a blunder, not a missing row; the
+        // floor keeps exact (noise-free) fits from setting a threshold of zero.
+        let ceiling = (MISFIT_RATIO * bulk[bulk.len() / 2]).max(1e-18);
+        // A problem of the pending rows alone, to evaluate them with the same code.
+        let probe = InverseProblem {
+            joints: pending.iter().map(|row| joints[row.index]).collect(),
+            points: pending.iter().map(|row| points[row.index]).collect(),
+            ..self.clone()
+        };
+        let thetas: Vec<Option<f64>> = (0..pending.len())
+            .into_par_iter()
+            .map(|j| {
+                let position = position_of(probe.points[j]);
+                let (mut theta, mut cost) = probe.best_theta(&model, &position, j);
+                if let Ok(pose) = model.fkm_cold(&probe.joints[j]) {
+                    let assembled = probe.point_cost(&model, &position, pose.theta, j);
+                    if assembled < cost {
+                        (theta, cost) = (pose.theta, assembled);
+                    }
+                }
+                cost.is_finite().then_some(theta)
+            })
+            .collect();
+        let mut x_probe = x[..self.shared].to_vec();
+        x_probe.extend(thetas.iter().map(|t| t.unwrap_or(0.0)));
+        let discrepancies = probe.position_discrepancies(&x_probe);
+        pending
+            .iter()
+            .zip(thetas)
+            .zip(discrepancies)
+            .filter_map(|((row, theta), d)| theta.filter(|_| d <= ceiling).map(|t| (row.index, t)))
+            .collect()
+    }
+
+    /// The problem with the admitted rows added, in row order, and its unknowns (x with the
+    /// admitted thetas inserted) and used rows.
+    fn grown(
+        &self,
+        x: &[f64],
+        used: &[usize],
+        admitted: &[(usize, f64)],
+        joints: &[Joints],
+        points: &[[f64; 3]],
+    ) -> (InverseProblem<'a>, Vec<f64>, Vec<usize>) {
+        let ns = self.shared;
+        let mut rows: Vec<(usize, f64)> = used
+            .iter()
+            .enumerate()
+            .map(|(j, &k)| (k, x[ns + j]))
+            .chain(admitted.iter().copied())
+            .collect();
+        rows.sort_by_key(|&(k, _)| k);
+        let mut x_grown = x[..ns].to_vec();
+        x_grown.extend(rows.iter().map(|&(_, theta)| theta));
+        let problem = InverseProblem {
+            base: self.base,
+            selection: self.selection,
+            joints: rows.iter().map(|&(k, _)| joints[k]).collect(),
+            points: rows.iter().map(|&(k, _)| points[k]).collect(),
+            rotation0: self.rotation0,
+            weights: self.weights,
+            shared: ns,
+        };
+        (problem, x_grown, rows.iter().map(|&(k, _)| k).collect())
+    }
 }
 
 /// Identifiability and uncertainty of the shared unknowns with the thetas eliminated: the
@@ -944,6 +1483,7 @@ fn levenberg_marquardt_sparse(
     mut normal: Normal,
     options: &IdentifyOptions,
     max_iterations: usize,
+    polish: bool,
     solve: &mut impl FnMut(&Normal, &[f64], &[f64], f64, &mut [f64]) -> Option<()>,
 ) -> (Vec<f64>, LmReport) {
     let opts = &options.solver;
@@ -1020,6 +1560,11 @@ fn levenberg_marquardt_sparse(
                     accepted = true;
                     std::mem::swap(&mut x, &mut trial);
                     std::mem::swap(&mut residuals, &mut trial_residuals);
+                    if polish {
+                        problem.polish_thetas(&mut x, &mut residuals);
+                    }
+                    let new_ss = sum_of_squares(&residuals);
+                    let actual = ss - new_ss;
                     let previous = ss;
                     ss = new_ss;
                     report.cost_history.push(ss);

@@ -284,6 +284,8 @@ pub fn identify_positions(
         poses,
         restart: None,
         inverse_stage: None,
+        excluded: Vec::new(),
+        dropped_pairs: 0,
     };
     Ok(PositionIdentification {
         identification,

@@ -596,5 +596,7 @@ pub(crate) fn solve_and_finish(
         poses: problem.poses().to_vec(),
         restart: None,
         inverse_stage: None,
+        excluded: Vec::new(),
+        dropped_pairs: 0,
     })
 }

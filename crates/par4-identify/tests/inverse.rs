@@ -402,3 +402,110 @@ fn a_non_finite_measurement_is_refused_with_its_row() {
         assert!(message.contains("measurement 7"), "{message}");
     }
 }
+
+/// Campaigns sampled in the true robot's workspace, where the nominal (8 mm and 1 deg off)
+/// cannot assemble some rows: the two-stage pipeline uses them all, and recovers the truth.
+#[test]
+fn rows_the_nominal_cannot_assemble_are_used_by_the_two_stage_pipeline() {
+    let options = IdentifyOptions::default();
+    let nominal_model = nominal().kinematics();
+    let (mut campaigns, mut rows_out_at_nominal, mut seed) = (0, 0, 80_000);
+    while campaigns < 12 {
+        seed += 1;
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 8.0, 1.0);
+        let c = common::campaign_over_true_workspace(&mut rng, truth, 120, 0.0);
+        let out: Vec<usize> = (0..c.joints.len())
+            .filter(|&k| nominal_model.fkm_cold(&c.joints[k]).is_err())
+            .collect();
+        if out.is_empty() {
+            continue;
+        }
+        campaigns += 1;
+        rows_out_at_nominal += out.len();
+        let pairs = PairSelection::Consecutive.pairs(120).unwrap();
+        let ids: Vec<Option<String>> = (0..120).map(|k| Some(format!("P{k}"))).collect();
+        // The paper's nested solve from the nominal cannot follow them, and says which.
+        let nested = IdentifyOptions {
+            start: Start::Nominal,
+            ..options.clone()
+        };
+        match identify_distances(&nominal(), &c.joints, &c.points, &ids, &pairs, &nested) {
+            Err(IdentifyError::Model { index, id, .. }) => {
+                assert_eq!(index, out[0], "seed {seed}");
+                assert_eq!(id, Some(format!("P{}", out[0])));
+            }
+            other => panic!("seed {seed}: expected the first unassembled row, got {other:?}"),
+        }
+        let r = identify_distances(&nominal(), &c.joints, &c.points, &ids, &pairs, &options)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(
+            r.report.termination.converged(),
+            "seed {seed}: {:?}",
+            r.report
+        );
+        assert!(r.excluded.is_empty(), "seed {seed}: {:?}", r.excluded);
+        assert_eq!((r.pairs.len(), r.dropped_pairs), (pairs.len(), 0));
+        assert!(r.poses.iter().all(|p| p.x.is_finite()));
+        // Before: the nominal over the pairs it can evaluate, the others NaN.
+        let nan_before = r
+            .model_distances_before
+            .iter()
+            .filter(|d| d.is_nan())
+            .count();
+        let touching = pairs
+            .iter()
+            .filter(|&&(a, b)| out.contains(&a) || out.contains(&b))
+            .count();
+        assert_eq!(nan_before, touching, "seed {seed}");
+        assert!(r.before.rms_mm.is_finite() && r.before.rms_mm > 0.1);
+        let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
+        assert!(
+            mm < 1e-6 && deg < 1e-6,
+            "seed {seed}: {mm} mm, {deg} deg from the truth; rms {} -> {}, {:?}, restart {:?}, stage {:?}, out {out:?}",
+            r.before.rms_mm,
+            r.after.rms_mm,
+            r.report.termination,
+            r.restart,
+            r.inverse_stage
+        );
+    }
+    println!(
+        "12 campaigns with {rows_out_at_nominal} rows the nominal cannot assemble: all used, truth recovered"
+    );
+}
+
+/// A row that no geometry assembles (joints no Par4 of this size can close) is left out and
+/// named with its pairs; the rest still give the truth.
+#[test]
+fn a_row_no_geometry_assembles_is_excluded_with_its_pairs() {
+    let mut rng = common::rng(81);
+    let truth = common::random_truth(&mut rng, 4.0, 0.5);
+    let mut c = common::campaign(&mut rng, truth, 120, 0.0);
+    let impossible = par4_model::Joints([1.45, -1.45, 1.45, -1.45]);
+    assert!(truth.kinematics().fkm_cold(&impossible).is_err());
+    assert!(nominal().kinematics().fkm_cold(&impossible).is_err());
+    c.joints[40] = impossible;
+    let ids: Vec<Option<String>> = (0..120).map(|k| Some(format!("P{k}"))).collect();
+    let pairs = PairSelection::All.pairs(120).unwrap();
+    let options = IdentifyOptions::default();
+    let r = identify_distances(&nominal(), &c.joints, &c.points, &ids, &pairs, &options)
+        .expect("identification");
+    assert_eq!(r.excluded.len(), 1, "{:?}", r.excluded);
+    assert_eq!(r.excluded[0].index, 40);
+    assert_eq!(r.excluded[0].id.as_deref(), Some("P40"));
+    assert!(
+        r.excluded[0].reason.contains("neither the nominal"),
+        "{}",
+        r.excluded[0].reason
+    );
+    assert_eq!(r.dropped_pairs, 119);
+    assert_eq!(r.pairs.len(), pairs.len() - 119);
+    assert!(r.pairs.iter().all(|&(a, b)| a != 40 && b != 40));
+    assert!(r.poses[40].x.is_nan() && r.poses[39].x.is_finite());
+    let stage = r.inverse_stage.as_ref().expect("two stages");
+    assert_eq!(stage.excluded.len(), 1);
+    assert_eq!(stage.excluded[0].index, 40);
+    let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
+    assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm, {deg} deg");
+}

@@ -97,3 +97,64 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
 pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
+
+/// `count` poses sampled in the workspace of the true robot (Table I's joint range and the
+/// default singularity limits), with the joints its own IKM gives: how a simulation that knows
+/// the truth, or a robot driven by a corrected controller, would produce them. The nominal
+/// cannot assemble some of them. Tracker points in a random frame with Gaussian noise `sigma`
+/// per coordinate.
+pub fn campaign_over_true_workspace(
+    rng: &mut ChaCha8Rng,
+    truth: Geometry,
+    count: usize,
+    sigma: f64,
+) -> Campaign {
+    let real = truth.kinematics();
+    let limits = WorkspaceLimits::default();
+    let frame = RigidTransform::from_euler_zyx(
+        rng.random_range(-3.0..3.0),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        [
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-500.0..500.0),
+        ],
+    );
+    let mut joints = Vec::with_capacity(count);
+    let mut points = Vec::with_capacity(count);
+    while joints.len() < count {
+        let pose = Pose::from_degrees(
+            rng.random_range(-400.0..400.0),
+            rng.random_range(-430.0..330.0),
+            rng.random_range(-750.0..-150.0),
+            rng.random_range(-45.0..45.0),
+        );
+        if !real.in_workspace(&pose, &limits) {
+            continue;
+        }
+        // Only poses in the assembly mode the FKM convention follows from home.
+        let q = real.ikm(&pose).unwrap();
+        let Ok(back) = real.fkm_cold(&q) else {
+            continue;
+        };
+        if (back.position()[0] - pose.x).abs() + (back.theta - pose.theta).abs() > 1e-6 {
+            continue;
+        }
+        let mut p = frame.apply(pose.position());
+        if sigma > 0.0 {
+            let noise = Normal::new(0.0, sigma).unwrap();
+            for c in &mut p {
+                *c += noise.sample(rng);
+            }
+        }
+        joints.push(q);
+        points.push(p);
+    }
+    Campaign {
+        truth,
+        joints,
+        points,
+        frame,
+    }
+}
