@@ -91,9 +91,11 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
                 .map_err(|e| e.to_string())?;
             chart
                 .draw_series(
+                    // A pair with a row the nominal cannot assemble has no error before.
                     before
                         .iter()
                         .enumerate()
+                        .filter(|(_, v)| v.is_finite())
                         .map(|(i, &v)| Circle::new((i as f64, v), 3, BLUE.filled())),
                 )
                 .map_err(|e| e.to_string())?
@@ -104,6 +106,7 @@ pub fn distance_errors(before: &[f64], after: &[f64], title: &str) -> String {
                     after
                         .iter()
                         .enumerate()
+                        .filter(|(_, v)| v.is_finite())
                         .map(|(i, &v)| Cross::new((i as f64, v), 4, RED.stroke_width(2))),
                 )
                 .map_err(|e| e.to_string())?

@@ -144,6 +144,14 @@ impl IdentifyReport<'_> {
         );
         let _ = writeln!(s, "| mode | {:?} |", self.job.mode);
         let _ = writeln!(s, "| distances (pairs) | {} |", r.pairs.len());
+        if !r.excluded.is_empty() {
+            let _ = writeln!(
+                s,
+                "| rows left out | {} ({} pairs with them dropped; see below) |",
+                r.excluded.len(),
+                r.dropped_pairs
+            );
+        }
         let _ = writeln!(s, "| identified parameters | {} |", r.selection.len());
         let _ = writeln!(
             s,
@@ -152,6 +160,14 @@ impl IdentifyReport<'_> {
             self.data.max_spread_mm()
         );
         let _ = writeln!(s, "| result | `{}` |", self.params_name);
+        if !r.excluded.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nNo geometry along the way could assemble these rows, so no distance uses them \
+                 (before: the nominal over the pairs it can evaluate):"
+            );
+            excluded_rows(&mut s, &r.excluded);
+        }
         sections.push(("Data".to_owned(), s));
 
         let mut s = String::new();

@@ -119,6 +119,16 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             (r.identification, None)
         }
     };
+    for row in &result.excluded {
+        tracing::warn!(
+            "row {}{} left out of the identification with its pairs: {}",
+            row.index + 1,
+            row.id
+                .as_ref()
+                .map_or(String::new(), |id| format!(" ({id})")),
+            row.reason
+        );
+    }
     spinner.set_message(format!(
         "writing the results into {}",
         out.final_path().display()
@@ -306,6 +316,8 @@ fn summary_json(
         "mode": format!("{:?}", job.mode).to_lowercase(),
         "points": data.len(),
         "distances": result.pairs.len(),
+        "distances_dropped": result.dropped_pairs,
+        "rows_left_out": result.excluded.iter().map(|e| json!({"row": e.index + 1, "id": e.id, "reason": e.reason})).collect::<Vec<_>>(),
         "parameters": result.selection.len(),
         "parameter_names": names,
         "termination": result.report.termination.describe(),
