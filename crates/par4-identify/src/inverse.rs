@@ -108,6 +108,10 @@ const OUTLIER_RATIO: f64 = 25.0;
 /// singularities the remaining errors of K reach 5 times it on sound rows.
 const MISFIT_RATIO: f64 = 100.0;
 
+/// A theta whose Gauss-Newton step is below this (rad, 6e-8 deg) is fitted: the next
+/// Levenberg-Marquardt step moves it anyway.
+const POLISH_TOLERANCE: f64 = 1e-9;
+
 /// A theta moves only when its fit improves this much: far more than the refinement's
 /// rounding, and enough that a point which already fits is never touched.
 const RESEAT_GAIN: f64 = 0.25;
@@ -176,7 +180,6 @@ struct InverseProblem<'a> {
 }
 
 /// Everything a Levenberg-Marquardt step needs, accumulated at one iterate.
-#[derive(Clone)]
 struct Normal {
     /// Shared-shared block of J^T J (shared x shared, row-major, full).
     hss: Vec<f64>,
@@ -428,7 +431,7 @@ impl InverseProblem<'_> {
                         }
                         fraction *= 0.5;
                     }
-                    if !moved || delta.abs() < 1e-12 {
+                    if !moved || delta.abs() < POLISH_TOLERANCE {
                         break;
                     }
                 }
@@ -943,8 +946,8 @@ pub(crate) fn identify_inverse_from(
     let first = solve_with_pending(
         problem.clone(),
         x0.clone(),
-        residuals.clone(),
-        normal.clone(),
+        residuals,
+        normal,
         used.clone(),
         pending.clone(),
         joints,
@@ -955,19 +958,29 @@ pub(crate) fn identify_inverse_from(
     )?;
     let solved = if first.misfit() {
         let mut best = first;
-        let second = solve_with_pending(
-            problem,
-            x0,
-            residuals,
-            normal,
-            used,
-            pending,
-            joints,
-            points,
-            options,
-            linear_solver,
-            false,
-        );
+        // The start again (evaluated anew rather than kept: at 100 000 points its normal
+        // equations are 30 MB).
+        let mut residuals = vec![0.0; m];
+        let mut normal = Normal::new(ns, used.len());
+        let second = problem
+            .residuals(&x0, &mut residuals)
+            .and_then(|()| problem.normal_equations(&x0, &residuals, &mut normal))
+            .ok_or_else(|| IdentifyError::Invalid("the start cannot be evaluated".into()))
+            .and_then(|()| {
+                solve_with_pending(
+                    problem,
+                    x0,
+                    residuals,
+                    normal,
+                    used,
+                    pending,
+                    joints,
+                    points,
+                    options,
+                    linear_solver,
+                    false,
+                )
+            });
         if let Ok(second) = second
             && second.better_than(&best)
         {
@@ -1516,6 +1529,7 @@ fn levenberg_marquardt_sparse(
     let mut trial = vec![0.0; ns + points];
     let mut trial_residuals = vec![0.0; residuals.len()];
     let mut consecutive_failures = 0usize;
+    let mut polishing = polish;
     loop {
         if ss == 0.0 {
             report.termination = Termination::ZeroResidual;
@@ -1560,10 +1574,19 @@ fn levenberg_marquardt_sparse(
                     accepted = true;
                     std::mem::swap(&mut x, &mut trial);
                     std::mem::swap(&mut residuals, &mut trial_residuals);
-                    if polish {
+                    let new_ss = if polishing {
                         problem.polish_thetas(&mut x, &mut residuals);
-                    }
-                    let new_ss = sum_of_squares(&residuals);
+                        let polished = sum_of_squares(&residuals);
+                        // Near the optimum the step fits the thetas itself and the polish only
+                        // costs time: once it gains less than 1 % of what the step gained, it
+                        // stops for the rest of the solve.
+                        if new_ss - polished < 0.01 * actual {
+                            polishing = false;
+                        }
+                        polished
+                    } else {
+                        new_ss
+                    };
                     let actual = ss - new_ss;
                     let previous = ss;
                     ss = new_ss;
