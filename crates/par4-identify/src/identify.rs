@@ -626,28 +626,93 @@ fn identify_partly_assembled(
         excluded: inverse.excluded.clone(),
         not_used: None,
     };
-    let x1 = selection.extract(&inverse.geometry);
-    let mut result = if streamed {
-        let problem = StreamedDistanceProblem::new(
-            &inverse.geometry,
-            selection,
-            &sub.joints,
-            start_poses,
-            &sub.pairs,
-            &sub.points,
-        );
-        crate::streamed::solve_and_finish(problem, &x1, &before, &sub.pairs, options)?
-    } else {
-        let problem = DistanceProblem::new(
-            &inverse.geometry,
-            selection,
-            &sub.joints,
-            start_poses,
-            &sub.pairs,
-            &sub.points,
-        );
-        let mut jacobian = Mat::<f64>::zeros(sub.pairs.len(), n);
-        solve_and_finish(problem, &x1, &before, options, &mut jacobian)?
+    let solve_from = |geometry: &Geometry, poses: Vec<Pose>| {
+        let x1 = selection.extract(geometry);
+        if streamed {
+            let problem = StreamedDistanceProblem::new(
+                geometry,
+                selection,
+                &sub.joints,
+                poses,
+                &sub.pairs,
+                &sub.points,
+            );
+            crate::streamed::solve_and_finish(problem, &x1, &before, &sub.pairs, options)
+        } else {
+            let problem = DistanceProblem::new(
+                geometry,
+                selection,
+                &sub.joints,
+                poses,
+                &sub.pairs,
+                &sub.points,
+            );
+            let mut jacobian = Mat::<f64>::zeros(sub.pairs.len(), n);
+            solve_and_finish(problem, &x1, &before, options, &mut jacobian)
+        }
+    };
+    let first = solve_from(&inverse.geometry, start_poses);
+    // A stage-1 estimate in a wrong minimum (seen: every theta 0.78 times the true one) leads
+    // the distance solve astray. The nested solve from the nominal over the rows it assembles
+    // is a second, independent route: when the first result looks wrong, its geometry starts
+    // the distance solve over every used row again, and the better optimum is kept.
+    let suspicion = match &first {
+        Ok(result) => suspicious_fit(result, &sub.points),
+        Err(e) => Some(format!(
+            "the solve from the inverse stage's estimate failed ({e})"
+        )),
+    };
+    let mut result = match suspicion {
+        None => first?,
+        Some(reason) => {
+            let nested = IdentifyOptions {
+                start: Start::Nominal,
+                ..options.clone()
+            };
+            let nominal_start: Vec<Pose> = at_nominal
+                .iter()
+                .filter_map(|&j| nominal_poses[used[j]].clone().ok())
+                .collect();
+            let second = identify_assembled(
+                nominal,
+                &nominal_sub.joints,
+                &nominal_sub.points,
+                &nominal_sub.ids,
+                &nominal_sub.pairs,
+                &nested,
+                nominal_start,
+            )
+            .ok()
+            .filter(|r| r.report.termination.converged())
+            .and_then(|r| {
+                let model = r.geometry.kinematics();
+                let poses: Option<Vec<Pose>> =
+                    sub.joints.iter().map(|q| model.fkm_cold(q).ok()).collect();
+                poses.and_then(|poses| solve_from(&r.geometry, poses).ok())
+            });
+            let first_ss = first
+                .as_ref()
+                .map_or(f64::INFINITY, Identification::sum_of_squares);
+            match second {
+                Some(mut second) if second.sum_of_squares() < first_ss => {
+                    second.restart = Some(Restart {
+                        reason,
+                        first_sum_of_squares: first_ss,
+                        kept_restart: true,
+                    });
+                    second
+                }
+                _ => {
+                    let mut first = first?;
+                    first.restart = Some(Restart {
+                        reason,
+                        first_sum_of_squares: first_ss,
+                        kept_restart: false,
+                    });
+                    first
+                }
+            }
+        }
     };
     // Back to the campaign's row numbers.
     let nan_pose = Pose::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN);
@@ -750,10 +815,12 @@ pub(crate) struct Before {
     pub(crate) identifiability: Identifiability,
 }
 
-/// Why and how an identification was restarted from the position-based solution.
+/// Why and how an identification was restarted: from the position-based solution, or, in a
+/// campaign with rows the nominal cannot assemble, from the nested solve over the rows it
+/// assembles.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Restart {
-    /// What looked wrong with the solve from the nominal.
+    /// What looked wrong with the first solve.
     pub reason: String,
     /// Its sum of squares (infinite when it failed).
     pub first_sum_of_squares: f64,

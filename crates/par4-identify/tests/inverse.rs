@@ -509,3 +509,44 @@ fn a_row_no_geometry_assembles_is_excluded_with_its_pairs() {
     let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
     assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm, {deg} deg");
 }
+
+/// Noisy campaigns over the true workspace, +-8 mm / +-1 deg (seeds 50 850 to 50 869 of the
+/// `convergence` example with `PAR4_SAMPLING=true-workspace`). In 50 863 the inverse stage
+/// converges to a wrong minimum (every theta about 0.78 times the true one) and the distance
+/// solve from it does not reach the noise level; the nested solve over the rows the nominal
+/// assembles starts the distance solve again, and that is kept.
+#[test]
+fn far_starts_over_the_true_workspace_reach_the_noise_level() {
+    let sigma = 0.015 / 3f64.sqrt();
+    let options = IdentifyOptions::default();
+    let pairs = PairSelection::Consecutive.pairs(120).unwrap();
+    let mut restarts_kept = Vec::new();
+    for seed in 50_850..50_870 {
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 8.0, 1.0);
+        let c = common::campaign_over_true_workspace(&mut rng, truth, 120, sigma);
+        let r = identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert!(
+            r.report.termination.converged(),
+            "seed {seed}: {:?}",
+            r.report
+        );
+        assert!(
+            r.after.rms_mm < 2.0 * sigma * 2f64.sqrt(),
+            "seed {seed}: rms {} mm, restart {:?}",
+            r.after.rms_mm,
+            r.restart
+        );
+        let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
+        assert!(mm < 0.5 && deg < 0.05, "seed {seed}: {mm} mm, {deg} deg");
+        if r.restart
+            .as_ref()
+            .is_some_and(|restart| restart.kept_restart)
+        {
+            restarts_kept.push(seed);
+        }
+    }
+    println!("20 of 20 at the noise level; restarts kept in {restarts_kept:?}");
+    assert!(restarts_kept.contains(&50_863), "{restarts_kept:?}");
+}
