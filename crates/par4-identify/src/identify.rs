@@ -915,9 +915,11 @@ fn problem_distances(residuals: &[f64], measured: &[f64]) -> Vec<f64> {
 #[derive(Debug, Clone)]
 pub struct IkmIdentification {
     /// The geometry with distance statistics over `pairs` (before: nominal, after: the
-    /// identified geometry, both by FKM of the measured joints). Its identifiability,
-    /// uncertainty and report are those of the inverse formulation: the selected parameters
-    /// then the 6 frame parameters.
+    /// identified geometry, both by FKM of the measured joints). Rows the identified geometry
+    /// cannot assemble are in its `excluded`, without their pairs; a pair with a row the
+    /// nominal cannot assemble has a NaN distance before. Its identifiability, uncertainty and
+    /// report are those of the inverse formulation: the selected parameters then the 6 frame
+    /// parameters.
     pub identification: Identification,
     /// The inverse formulation itself: frame, thetas, joint residuals, excluded rows.
     pub inverse: crate::InverseIdentification,
