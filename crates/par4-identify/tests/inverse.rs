@@ -5,8 +5,9 @@
 mod common;
 
 use par4_identify::{
-    IdentifyError, IdentifyOptions, LinearSolver, PairSelection, ParameterSelection,
-    RigidTransform, Start, identify_distances, identify_inverse, identify_positions,
+    DistanceSolver, IdentifyError, IdentifyOptions, LinearSolver, PairSelection,
+    ParameterSelection, RigidTransform, Start, identify_distances, identify_inverse,
+    identify_positions,
 };
 use par4_model::{Geometry, ParameterKind, parameter_kind};
 
@@ -549,4 +550,52 @@ fn far_starts_over_the_true_workspace_reach_the_noise_level() {
     }
     println!("20 of 20 at the noise level; restarts kept in {restarts_kept:?}");
     assert!(restarts_kept.contains(&50_863), "{restarts_kept:?}");
+}
+
+/// The streamed normal equations take the same route through a campaign with rows the nominal
+/// cannot assemble: the same rows, the same optimum as the dense Jacobian.
+#[test]
+fn streamed_and_dense_agree_on_rows_the_nominal_cannot_assemble() {
+    let nominal_model = nominal().kinematics();
+    let mut seed = 80_100;
+    let c = loop {
+        seed += 1;
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 8.0, 1.0);
+        let c = common::campaign_over_true_workspace(&mut rng, truth, 120, 0.005);
+        if c.joints.iter().any(|q| nominal_model.fkm_cold(q).is_err()) {
+            break c;
+        }
+    };
+    let pairs = PairSelection::All.pairs(120).unwrap();
+    let run = |distance_solver| {
+        let options = IdentifyOptions {
+            distance_solver,
+            ..IdentifyOptions::default()
+        };
+        identify_distances(&nominal(), &c.joints, &c.points, &[], &pairs, &options)
+            .unwrap_or_else(|e| panic!("seed {seed}, {distance_solver:?}: {e}"))
+    };
+    let (dense, streamed) = (run(DistanceSolver::Dense), run(DistanceSolver::Streamed));
+    for r in [&dense, &streamed] {
+        assert!(
+            r.report.termination.converged(),
+            "seed {seed}: {:?}",
+            r.report
+        );
+        assert!(r.excluded.is_empty(), "seed {seed}: {:?}", r.excluded);
+        assert_eq!(r.pairs.len(), pairs.len());
+        assert!(r.model_distances_before.iter().any(|d| d.is_nan()));
+    }
+    let (a, b) = (dense.geometry.to_vector(), streamed.geometry.to_vector());
+    let spread = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0_f64, f64::max);
+    assert!(
+        spread < 1e-6,
+        "seed {seed}: dense and streamed differ by {spread:e}"
+    );
+    assert!((dense.before.rms_mm - streamed.before.rms_mm).abs() < 1e-9 * dense.before.rms_mm);
 }
