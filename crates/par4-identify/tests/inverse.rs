@@ -6,7 +6,7 @@ mod common;
 
 use par4_identify::{
     DistanceSolver, IdentifyError, IdentifyOptions, LinearSolver, PairSelection,
-    ParameterSelection, RigidTransform, Start, identify_distances, identify_inverse,
+    ParameterSelection, RigidTransform, Start, identify_distances, identify_ikm, identify_inverse,
     identify_positions,
 };
 use par4_model::{Geometry, ParameterKind, parameter_kind};
@@ -598,4 +598,49 @@ fn streamed_and_dense_agree_on_rows_the_nominal_cannot_assemble() {
         "seed {seed}: dense and streamed differ by {spread:e}"
     );
     assert!((dense.before.rms_mm - streamed.before.rms_mm).abs() < 1e-9 * dense.before.rms_mm);
+}
+
+/// The inverse formulation alone (`mode = "ikm"`) on the same kind of campaign: every row used,
+/// the truth recovered, and the distances before NaN only where the nominal has no pose.
+#[test]
+fn ikm_mode_uses_rows_the_nominal_cannot_assemble() {
+    let nominal_model = nominal().kinematics();
+    let mut seed = 80_200;
+    let (c, truth, out) = loop {
+        seed += 1;
+        let mut rng = common::rng(seed);
+        let truth = common::random_truth(&mut rng, 8.0, 1.0);
+        let c = common::campaign_over_true_workspace(&mut rng, truth, 120, 0.0);
+        let out: Vec<usize> = (0..120)
+            .filter(|&k| nominal_model.fkm_cold(&c.joints[k]).is_err())
+            .collect();
+        if !out.is_empty() {
+            break (c, truth, out);
+        }
+    };
+    let pairs = PairSelection::Consecutive.pairs(120).unwrap();
+    let options = IdentifyOptions::default();
+    let r = identify_ikm(&nominal(), &c.joints, &c.points, &[], &pairs, &options)
+        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+    assert!(
+        r.inverse.excluded.is_empty(),
+        "seed {seed}: {:?}",
+        r.inverse.excluded
+    );
+    assert_eq!(r.inverse.used_rows.len(), 120);
+    let id = &r.identification;
+    assert!(id.excluded.is_empty() && id.dropped_pairs == 0);
+    let touching = pairs
+        .iter()
+        .filter(|&&(a, b)| out.contains(&a) || out.contains(&b))
+        .count();
+    let nan_before = id
+        .model_distances_before
+        .iter()
+        .filter(|d| d.is_nan())
+        .count();
+    assert_eq!(nan_before, touching, "seed {seed}");
+    assert!(id.before.rms_mm.is_finite() && id.after.rms_mm < 1e-6);
+    let (mm, deg) = worst_errors(&id.geometry, &truth, &options.selection);
+    assert!(mm < 1e-6 && deg < 1e-6, "seed {seed}: {mm} mm, {deg} deg");
 }
