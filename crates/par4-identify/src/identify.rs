@@ -512,10 +512,10 @@ fn identify_partly_assembled(
     let describe_first = || {
         let id = ids.get(first).cloned().flatten();
         format!(
-            "{} of {} measurements cannot be assembled by the nominal geometry (the first, row {first}{}: {})",
+            "{} of {} measurements cannot be assembled by the nominal geometry (the first, measurement {first}{}: {})",
             unassembled.len(),
             joints.len(),
-            id.map(|id| format!(" `{id}`")).unwrap_or_default(),
+            id.map(|id| format!(" (`{id}`)")).unwrap_or_default(),
             nominal_poses[first]
                 .as_ref()
                 .err()

@@ -1094,7 +1094,7 @@ struct Solved<'a> {
 
 impl<'a> Solved<'a> {
     /// Per used row, its position discrepancy (mm^2).
-    fn point_costs(&self) -> Vec<f64> {
+    fn discrepancies(&self) -> Vec<f64> {
         self.problem.position_discrepancies(&self.x)
     }
 
@@ -1104,7 +1104,7 @@ impl<'a> Solved<'a> {
         if !self.report.termination.converged() {
             return true;
         }
-        let mut costs = self.point_costs();
+        let mut costs = self.discrepancies();
         costs.sort_by(f64::total_cmp);
         let median = costs[costs.len() / 2];
         costs
@@ -1116,7 +1116,7 @@ impl<'a> Solved<'a> {
     /// rows moved to the pending list (with the other rows still pending). None when there
     /// is nothing to take out or too little would be left.
     fn without_misfits(&self, joints: &[Joints], points: &[[f64; 3]]) -> Option<Restart<'a>> {
-        let costs = self.point_costs();
+        let costs = self.discrepancies();
         let mut sorted = costs.clone();
         sorted.sort_by(f64::total_cmp);
         let ceiling = MISFIT_RATIO * sorted[sorted.len() / 2].max(1e-24);
