@@ -588,7 +588,7 @@ fn identify_partly_assembled(
             nominal,
             selection,
             &nominal_sub.joints,
-            nominal_start,
+            nominal_start.clone(),
             &nominal_sub.pairs,
             &nominal_sub.points,
         );
@@ -598,7 +598,7 @@ fn identify_partly_assembled(
             nominal,
             selection,
             &nominal_sub.joints,
-            nominal_start,
+            nominal_start.clone(),
             &nominal_sub.pairs,
             &nominal_sub.points,
         );
@@ -669,10 +669,6 @@ fn identify_partly_assembled(
                 start: Start::Nominal,
                 ..options.clone()
             };
-            let nominal_start: Vec<Pose> = at_nominal
-                .iter()
-                .filter_map(|&j| nominal_poses[used[j]].clone().ok())
-                .collect();
             let second = identify_assembled(
                 nominal,
                 &nominal_sub.joints,

@@ -1235,13 +1235,7 @@ fn solve_with_pending<'a>(
                     polish,
                 )?;
                 // The admitted rows joined the sum of squares: the history jumps there.
-                report.iterations += next.iterations;
-                report.residual_evaluations += next.residual_evaluations;
-                report.failed_evaluations += next.failed_evaluations;
-                report.rejected_steps += next.rejected_steps;
-                report.cost_history.extend_from_slice(&next.cost_history);
-                report.termination = next.termination;
-                report.final_sum_of_squares = next.final_sum_of_squares;
+                continue_report(&mut report, &next, 0);
                 reseated_thetas += reseated;
                 x = x_next;
                 problem = grown;
@@ -1274,6 +1268,20 @@ fn solve_with_pending<'a>(
         used,
         excluded,
     })
+}
+
+/// `report` extended by a solve that continued it: counts added, the cost history appended
+/// (without its first `repeated` entries), the ending taken from `next`.
+fn continue_report(report: &mut LmReport, next: &LmReport, repeated: usize) {
+    report.iterations += next.iterations;
+    report.residual_evaluations += next.residual_evaluations;
+    report.failed_evaluations += next.failed_evaluations;
+    report.rejected_steps += next.rejected_steps;
+    report
+        .cost_history
+        .extend_from_slice(next.cost_history.get(repeated..).unwrap_or_default());
+    report.termination = next.termination;
+    report.final_sum_of_squares = next.final_sum_of_squares;
 }
 
 /// The solve in rounds of at most ROUND_ITERATIONS, with a theta scan between rounds: each
@@ -1344,16 +1352,8 @@ fn solve_in_rounds(
             polish,
             &mut solve,
         );
-        report.iterations += next.iterations;
-        report.residual_evaluations += next.residual_evaluations;
-        report.failed_evaluations += next.failed_evaluations;
-        report.rejected_steps += next.rejected_steps;
         // The first entry repeats the last cost of the previous round.
-        report
-            .cost_history
-            .extend_from_slice(&next.cost_history[1..]);
-        report.termination = next.termination;
-        report.final_sum_of_squares = next.final_sum_of_squares;
+        continue_report(&mut report, &next, 1);
         x = x_next;
     }
     Ok((x, report, reseated_thetas))

@@ -47,17 +47,7 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         max_parallel_condition: 30.0,
         min_serial_margin: 0.3,
     };
-    let frame = RigidTransform::from_euler_zyx(
-        rng.random_range(-3.0..3.0),
-        rng.random_range(-0.3..0.3),
-        rng.random_range(-0.3..0.3),
-        [
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-500.0..500.0),
-        ],
-    );
-    let noise = Normal::new(0.0, sigma.max(1e-300)).unwrap();
+    let frame = random_frame(rng);
     let mut joints = Vec::with_capacity(count);
     let mut points = Vec::with_capacity(count);
     while joints.len() < count {
@@ -77,14 +67,8 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         if !real.in_workspace(&pose, &limits) {
             continue;
         }
-        let mut p = frame.apply(pose.position());
-        if sigma > 0.0 {
-            for c in &mut p {
-                *c += noise.sample(rng);
-            }
-        }
         joints.push(q);
-        points.push(p);
+        points.push(measure(rng, &frame, pose.position(), sigma));
     }
     Campaign {
         truth,
@@ -92,6 +76,39 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
         points,
         frame,
     }
+}
+
+/// A tracker frame anywhere around the robot, turned by up to 3 rad about z and 0.3 rad about
+/// the other axes.
+fn random_frame(rng: &mut ChaCha8Rng) -> RigidTransform {
+    RigidTransform::from_euler_zyx(
+        rng.random_range(-3.0..3.0),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        [
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-3000.0..3000.0),
+            rng.random_range(-500.0..500.0),
+        ],
+    )
+}
+
+/// The tracker's reading of a robot-frame position: in its frame, with Gaussian noise `sigma`
+/// per coordinate (no draw when sigma is 0).
+fn measure(
+    rng: &mut ChaCha8Rng,
+    frame: &RigidTransform,
+    position: [f64; 3],
+    sigma: f64,
+) -> [f64; 3] {
+    let mut p = frame.apply(position);
+    if sigma > 0.0 {
+        let noise = Normal::new(0.0, sigma).unwrap();
+        for c in &mut p {
+            *c += noise.sample(rng);
+        }
+    }
+    p
 }
 
 pub fn rng(seed: u64) -> ChaCha8Rng {
@@ -111,16 +128,7 @@ pub fn campaign_over_true_workspace(
 ) -> Campaign {
     let real = truth.kinematics();
     let limits = WorkspaceLimits::default();
-    let frame = RigidTransform::from_euler_zyx(
-        rng.random_range(-3.0..3.0),
-        rng.random_range(-0.3..0.3),
-        rng.random_range(-0.3..0.3),
-        [
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-500.0..500.0),
-        ],
-    );
+    let frame = random_frame(rng);
     let mut joints = Vec::with_capacity(count);
     let mut points = Vec::with_capacity(count);
     while joints.len() < count {
@@ -141,15 +149,8 @@ pub fn campaign_over_true_workspace(
         if (back.position()[0] - pose.x).abs() + (back.theta - pose.theta).abs() > 1e-6 {
             continue;
         }
-        let mut p = frame.apply(pose.position());
-        if sigma > 0.0 {
-            let noise = Normal::new(0.0, sigma).unwrap();
-            for c in &mut p {
-                *c += noise.sample(rng);
-            }
-        }
         joints.push(q);
-        points.push(p);
+        points.push(measure(rng, &frame, pose.position(), sigma));
     }
     Campaign {
         truth,
