@@ -26,8 +26,6 @@
 use std::ops::Range;
 use std::sync::{Mutex, TryLockError};
 
-use faer::linalg::matmul::matmul;
-use faer::prelude::ReborrowMut;
 use faer::{Accum, Mat, MatMut, Par};
 use rayon::prelude::*;
 
@@ -124,10 +122,9 @@ struct ChunkWork {
 /// The buffers a chunk needs only while it is processed: one set per thread that can run at
 /// once, not one per chunk, so that their memory does not grow with the number of blocks.
 struct Scratch {
-    /// The chunk's Jacobian rows over the shared unknowns, row-major.
+    /// The chunk's Jacobian rows over the shared unknowns, or its weighted couplings;
+    /// row-major.
     rows: Vec<f64>,
-    /// The weighted couplings of its blocks (column-major).
-    jacobian: Mat<f64>,
     private_column: Vec<f64>,
 }
 
@@ -138,14 +135,13 @@ struct ScratchPool {
 }
 
 impl ScratchPool {
-    fn new(chunk_rows: usize, chunk_blocks: usize, n: usize, chunk_count: usize) -> Self {
+    fn new(chunk_rows: usize, n: usize, chunk_count: usize) -> Self {
         let sets = rayon::current_num_threads().min(chunk_count).max(1);
         Self {
             sets: (0..sets)
                 .map(|_| {
                     Mutex::new(Scratch {
                         rows: vec![0.0; chunk_rows * n],
-                        jacobian: Mat::zeros(chunk_blocks, n),
                         private_column: vec![0.0; chunk_rows],
                     })
                 })
@@ -200,7 +196,7 @@ impl Linearisation {
                     sums: vec![0.0; n],
                 })
                 .collect(),
-            scratch: ScratchPool::new(chunk_rows, CHUNK.min(blocks.max(1)), n, chunk_count),
+            scratch: ScratchPool::new(chunk_rows, n, chunk_count),
             coupling: vec![0.0; blocks * n],
             curvature: vec![0.0; blocks],
             slope: vec![0.0; blocks],
@@ -365,25 +361,28 @@ impl Linearisation {
             pool.with(|scratch| {
                 let start = c * CHUNK;
                 let count = (start + CHUNK).min(blocks) - start;
-                let mut rows = scratch.jacobian.as_mut().subrows_mut(0, count);
-                for a in 0..n {
-                    let col = rows
-                        .rb_mut()
-                        .col_mut(a)
-                        .try_as_col_major_mut()
-                        .expect("a column of a column-major buffer")
-                        .as_slice_mut();
-                    for (j, v) in col.iter_mut().enumerate() {
-                        let k = start + j;
-                        *v = weight[k].sqrt() * coupling[k * n + a];
+                // Row-major: block k's row is its coupling (contiguous) times sqrt(w_k).
+                let buffer = &mut scratch.rows[..count * n];
+                for ((row, b), &w) in buffer
+                    .chunks_exact_mut(n)
+                    .zip(coupling[start * n..(start + count) * n].chunks_exact(n))
+                    .zip(&weight[start..start + count])
+                {
+                    let root = w.sqrt();
+                    for (v, &x) in row.iter_mut().zip(b) {
+                        *v = root * x;
                     }
                 }
-                let rows = rows.as_ref();
-                matmul(
+                let rows = faer::MatRef::from_row_major_slice(buffer, count, n);
+                // The lower triangle only; the sum below mirrors it.
+                faer::linalg::matmul::triangular::matmul(
                     chunk.gram.as_mut(),
+                    faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
                     Accum::Replace,
                     rows.transpose(),
+                    faer::linalg::matmul::triangular::BlockStructure::Rectangular,
                     rows,
+                    faer::linalg::matmul::triangular::BlockStructure::Rectangular,
                     1.0,
                     Par::Seq,
                 );
@@ -403,9 +402,14 @@ impl Linearisation {
         out.fill(0.0);
         for chunk in chunks.iter() {
             for j in 0..n {
-                for i in 0..n {
+                for i in j..n {
                     out[(i, j)] += chunk.gram[(i, j)];
                 }
+            }
+        }
+        for j in 0..n {
+            for i in 0..j {
+                out[(i, j)] = out[(j, i)];
             }
         }
     }
@@ -505,6 +509,15 @@ impl SchurSystem {
             } else {
                 0.0
             };
+        }
+        if lambda == 0.0 && self.kept.is_none() {
+            // The rank decision certified S(0) by factoring it with these scales: that factor
+            // is the one needed.
+            self.reduced.copy_from(&self.at_zero);
+            self.factor
+                .copy_from_slice(&self.certification.zero_factor()[..n * n]);
+            self.lambda = lambda;
+            return;
         }
         if lambda == 0.0 {
             // S(0) is the matrix whose rank `compress` judged.

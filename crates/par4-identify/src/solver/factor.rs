@@ -185,6 +185,11 @@ impl ScaledGram {
         true
     }
 
+    /// The factor of `G` (row-major lower triangle) from the last successful certification.
+    pub(super) fn zero_factor(&self) -> &[f64] {
+        &self.zero
+    }
+
     /// `z^T G z`.
     fn quadratic_form(&self, z: &[f64]) -> f64 {
         let n = self.n;
