@@ -371,12 +371,14 @@ impl IdentifyError {
     }
 }
 
-/// "measurement 12" or "measurement 12 (`P12`)": how a row is named in messages (0-based, as
-/// in the pair files; the CLI's messages add the file line).
-fn row_label(row: usize, id: &Option<String>) -> String {
+/// "row 12" or "row 12 (`P12`)": how a measurement is named in messages: its data row,
+/// counted from 1 as the CLI's warnings and `summary.json` count it (the index plus one; pair
+/// files, which hold indices, are the one place that counts from 0).
+pub(crate) fn row_label(row: usize, id: &Option<String>) -> String {
+    let number = row + 1;
     match id {
-        Some(id) => format!("measurement {row} (`{id}`)"),
-        None => format!("measurement {row}"),
+        Some(id) => format!("row {number} (`{id}`)"),
+        None => format!("row {number}"),
     }
 }
 
@@ -517,7 +519,7 @@ mod tests {
         assert_eq!(
             chain(&model),
             [
-                "the kinematic model fails at measurement 7 (`P8`)".to_owned(),
+                "the kinematic model fails at row 8 (`P8`)".to_owned(),
                 cause.clone()
             ]
         );
@@ -544,7 +546,7 @@ mod tests {
         assert_eq!(
             chain(&row),
             [format!(
-                "at the solution: the identified geometry cannot be evaluated at measurement 3: {cause}"
+                "at the solution: the identified geometry cannot be evaluated at row 4: {cause}"
             )]
         );
         let registration = IdentifyError::Registration(RegistrationFailure::TooFew { count: 2 });

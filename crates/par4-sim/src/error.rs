@@ -172,7 +172,7 @@ mod tests {
         };
         assert_eq!(
             e.full_message(),
-            format!("identification in run 3: the kinematic model fails at measurement 7: {cause}")
+            format!("identification in run 3: the kinematic model fails at row 8: {cause}")
         );
         let e = SimError::Geometry(ModelError::NotConverged {
             iterations: 8,

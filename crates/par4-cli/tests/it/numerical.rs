@@ -3,8 +3,8 @@
 //! found on the same path still exit with 1.
 //!
 //! The data is campaign_a (`fixtures/campaign_a/points.csv`) with ids `P1`..`P120`: the ids
-//! are 1-based and the messages' measurement indexes 0-based, so a message that names
-//! "measurement 7 (`P8`)" has both right. A broken row gets the joint readings -80 deg on every
+//! are 1-based like the rows the messages name, so a message that names "row 8 (`P8`)" has
+//! both right. A broken row gets the joint readings -80 deg on every
 //! axis, which the nominal geometry cannot assemble (`fixtures/bad/unassemblable_joints.csv`).
 
 use std::fs;
@@ -205,7 +205,7 @@ fn a_row_the_nominal_cannot_assemble_stops_the_nested_solve_and_the_position_sol
         let line = error_line(&run);
         assert!(
             line.starts_with(&format!(
-                "error: job.toml: {stage}: the nominal geometry cannot be evaluated at measurement 7 (`P8`): continuation from the home pose failed at fraction "
+                "error: job.toml: {stage}: the nominal geometry cannot be evaluated at row 8 (`P8`): continuation from the home pose failed at fraction "
             )),
             "{job}: {line}"
         );
@@ -259,7 +259,7 @@ fn too_few_rows_the_nominal_can_assemble_exit_2_naming_the_stage_and_the_first_r
         let line = error_line(&run);
         assert!(
             line.starts_with(&format!(
-                "error: job.toml: {stage}: only 2 of 120 measurements are usable (the nominal geometry cannot assemble the others: the first, measurement 0 (`P1`): the nominal FKM fails: continuation from the home pose failed"
+                "error: job.toml: {stage}: only 2 of 120 measurements are usable (the nominal geometry cannot assemble the others: the first, row 1 (`P1`): the nominal FKM fails: continuation from the home pose failed"
             )),
             "{job}: {line}"
         );
@@ -278,7 +278,7 @@ fn rows_that_leave_too_few_pairs_exit_2_naming_the_first_row() {
     let line = error_line(&run);
     assert!(
         line.starts_with(
-            "error: job.toml: in the distance solve: the measurements that can be assembled keep 0 of the 60 pairs, fewer than the 22 parameters (60 of 120 measurements cannot be assembled by the nominal geometry (the first, measurement 1 (`P2`): "
+            "error: job.toml: in the distance solve: the measurements that can be assembled keep 0 of the 60 pairs, fewer than the 22 parameters (60 of 120 measurements cannot be assembled by the nominal geometry (the first, row 2 (`P2`): "
         ),
         "{line}"
     );

@@ -479,14 +479,9 @@ fn misfits_left(stage: Option<&InverseStage>) -> Option<String> {
         .collect();
     let first = misfits.first()?;
     Some(format!(
-        "the inverse stage left {} rows that fit far worse than the others (the first, measurement {}{})",
+        "the inverse stage left {} rows that fit far worse than the others (the first, {})",
         misfits.len(),
-        first.index,
-        first
-            .id
-            .as_ref()
-            .map(|id| format!(" (`{id}`)"))
-            .unwrap_or_default()
+        crate::error::row_label(first.index, &first.id)
     ))
 }
 
@@ -508,13 +503,10 @@ fn partly_assembled(
     let first = unassembled[0];
     let describe_first = || {
         format!(
-            "{} of {} measurements cannot be assembled by the nominal geometry (the first, measurement {first}{}: {})",
+            "{} of {} measurements cannot be assembled by the nominal geometry (the first, {}: {})",
             unassembled.len(),
             campaign.len(),
-            campaign
-                .id(first)
-                .map(|id| format!(" (`{id}`)"))
-                .unwrap_or_default(),
+            crate::error::row_label(first, &campaign.id(first)),
             nominal_poses[first]
                 .as_ref()
                 .err()

@@ -427,16 +427,12 @@ pub(crate) fn fit_inverse(
     })
 }
 
-/// "measurement 3 (`P3`): reason" of the first of `rows`, after `what`.
+/// "row 4 (`P4`): reason" of the first of `rows`, after `what`.
 fn describe_first(rows: &[ExcludedRow], what: &str) -> String {
     match rows.first() {
         Some(row) => format!(
-            "{what}: the first, measurement {}{}: {}",
-            row.index,
-            row.id
-                .as_ref()
-                .map(|id| format!(" (`{id}`)"))
-                .unwrap_or_default(),
+            "{what}: the first, {}: {}",
+            crate::error::row_label(row.index, &row.id),
             row.reason
         ),
         None => what.to_owned(),

@@ -393,7 +393,7 @@ fn a_non_finite_measurement_is_refused_with_its_row() {
         "{error:?}"
     );
     let message = error.to_string();
-    assert!(message.contains("measurement 7"), "{message}");
+    assert!(message.contains("row 8"), "{message}");
 }
 
 /// Campaigns sampled in the true robot's workspace, where the nominal (8 mm and 1 deg off)
