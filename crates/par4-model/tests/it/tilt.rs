@@ -106,12 +106,22 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 256, max_global_rejects: 100_000, ..ProptestConfig::default() })]
 
     /// Cold and warm FKM of the IKM's joints land on the pose to 1e-9 mm on tilted geometries.
+    ///
+    /// The cold FKM follows the straight joint path from the home pose; on a geometry this far
+    /// from the nominal (4 mm, 1 deg, tilts of 1 deg) that path can, rarely, pass too close to
+    /// a singularity, and the FKM then reports `ContinuationFailed`, which is its contract. Such
+    /// a case still checks the warm FKM; any other failure of the cold FKM fails the test.
     #[test]
     fn ikm_fkm_round_trip_with_tilt((g, pose, q) in tilted_case()) {
         let model = g.kinematics();
-        let cold = model.fkm_cold(&q).unwrap();
-        prop_assert!(pose_distance(&cold, &pose) < 1e-9, "cold {cold:?} vs {pose:?}");
-        prop_assert!((cold.theta - pose.theta).abs() * g.h < 1e-9);
+        match model.fkm_cold(&q) {
+            Ok(cold) => {
+                prop_assert!(pose_distance(&cold, &pose) < 1e-9, "cold {cold:?} vs {pose:?}");
+                prop_assert!((cold.theta - pose.theta).abs() * g.h < 1e-9);
+            }
+            Err(ModelError::ContinuationFailed { .. }) => {}
+            Err(e) => prop_assert!(false, "cold FKM: {e}"),
+        }
         let guess = Pose::new(pose.x + 3.0, pose.y - 2.0, pose.z + 2.5, pose.theta + 0.01);
         let warm = model.fkm(&q, &guess).unwrap();
         prop_assert!(pose_distance(&warm, &pose) < 1e-9, "warm {warm:?} vs {pose:?}");
