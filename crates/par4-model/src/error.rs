@@ -83,10 +83,18 @@ pub enum ModelError {
         /// How many were found.
         found: usize,
     },
+    /// A `[parallelogram]` section with other than four `[[parallelogram.chain]]` tables.
+    #[error(
+        "a [parallelogram] section has exactly 4 [[parallelogram.chain]] tables, found {found}"
+    )]
+    ParallelogramChainCount {
+        /// How many were found.
+        found: usize,
+    },
     /// A flat parameter vector of the wrong length.
     #[error("a geometry vector has {expected} entries, got {found}")]
     VectorLength {
-        /// 29 for K, 33 for the extended vector.
+        /// 29 for K, 33 for the extended vector, 24 for the parallelogram defects.
         expected: usize,
         /// The length given.
         found: usize,

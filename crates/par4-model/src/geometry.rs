@@ -8,6 +8,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::ModelError;
+use crate::parallelogram::{ParallelogramGeometry, RawParallelogram};
 
 /// Number of geometric parameters in K (eq. 1).
 pub const PARAMETER_COUNT: usize = 29;
@@ -199,6 +200,11 @@ pub struct Geometry {
     pub chains: [ChainGeometry; 4],
     /// Length h of the traveling-plate parallelogram (mm): B'2 = B'0 + h (-sin theta, cos theta, 0).
     pub h: f64,
+    /// The non-perfect forearm parallelograms (an extension beyond the paper's hypotheses i and
+    /// iv), or `None`: perfect parallelograms, the paper's model. Used only by
+    /// [`crate::ParallelogramKinematics`]; [`crate::Kinematics`] is the model with perfect
+    /// parallelograms whatever this holds. Not in K nor in the extended vector.
+    pub parallelogram: Option<ParallelogramGeometry>,
 }
 
 #[derive(Deserialize)]
@@ -206,6 +212,8 @@ pub struct Geometry {
 struct RawGeometry {
     h: f64,
     chain: Vec<RawChain>,
+    #[serde(default)]
+    parallelogram: Option<RawParallelogram>,
 }
 
 #[derive(Deserialize)]
@@ -237,7 +245,11 @@ impl Geometry {
             forearm: 350.0,
             tilt: 0.0,
         });
-        Self { chains, h: 100.0 }
+        Self {
+            chains,
+            h: 100.0,
+            parallelogram: None,
+        }
     }
 
     /// The flat vector K in the order of [`PARAMETER_NAMES`] (mm, rad): the paper's 29
@@ -255,6 +267,7 @@ impl Geometry {
     /// The geometry of a flat vector K in the order of [`PARAMETER_NAMES`] (mm, rad), validated,
     /// with every tilt zero (the paper's model). To change K while keeping the tilts of a
     /// geometry, go through [`Self::to_extended_vector`] and [`Self::from_extended_vector`].
+    /// The result has no [`Self::parallelogram`] section (see [`Self::with_parallelogram`]).
     pub fn from_vector(k: &[f64]) -> Result<Self, ModelError> {
         if k.len() != PARAMETER_COUNT {
             return Err(ModelError::VectorLength {
@@ -277,7 +290,7 @@ impl Geometry {
     }
 
     /// The geometry of an extended vector (33 entries, see [`Self::to_extended_vector`]),
-    /// validated.
+    /// validated, with no [`Self::parallelogram`] section (see [`Self::with_parallelogram`]).
     pub fn from_extended_vector(k: &[f64]) -> Result<Self, ModelError> {
         if k.len() != EXTENDED_PARAMETER_COUNT {
             return Err(ModelError::VectorLength {
@@ -300,6 +313,20 @@ impl Geometry {
         let g = Self {
             chains,
             h: k[PARAMETER_COUNT - 1],
+            parallelogram: None,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// This geometry with the parallelograms `parallelogram` (`None`: perfect), validated.
+    pub fn with_parallelogram(
+        &self,
+        parallelogram: Option<ParallelogramGeometry>,
+    ) -> Result<Self, ModelError> {
+        let g = Self {
+            parallelogram,
+            ..*self
         };
         g.validate()?;
         Ok(g)
@@ -346,12 +373,16 @@ impl Geometry {
                 });
             }
         }
-        Ok(())
+        match &self.parallelogram {
+            Some(p) => p.validate(),
+            None => Ok(()),
+        }
     }
 
     /// Parses the geometry schema: top-level `h`, then four `[[chain]]` tables with
-    /// `xp, yp, zp, alpha, q_offset, arm, forearm` and the optional `tilt` (absent: 0), lengths
-    /// in mm and angles in degrees. Unknown keys are refused.
+    /// `xp, yp, zp, alpha, q_offset, arm, forearm` and the optional `tilt` (absent: 0), and the
+    /// optional `[parallelogram]` section (absent: perfect parallelograms; see
+    /// `docs/model.md`), lengths in mm and angles in degrees. Unknown keys are refused.
     pub fn from_toml_str(text: &str) -> Result<Self, ModelError> {
         let raw: RawGeometry = toml::from_str(text).map_err(|e| ModelError::Toml(e.to_string()))?;
         if raw.chain.len() != 4 {
@@ -372,7 +403,15 @@ impl Geometry {
                 tilt: c.tilt.to_radians(),
             }
         });
-        let g = Self { chains, h: raw.h };
+        let parallelogram = raw
+            .parallelogram
+            .map(ParallelogramGeometry::try_from)
+            .transpose()?;
+        let g = Self {
+            chains,
+            h: raw.h,
+            parallelogram,
+        };
         g.validate()?;
         Ok(g)
     }
@@ -397,8 +436,9 @@ impl Geometry {
     ///
     /// Values are written with the shortest representation that reads back to the same
     /// double in file units, so a save/load round trip loses only the deg/rad conversion.
-    /// `tilt` is written in every chain when some tilt is nonzero, and nowhere otherwise, so
-    /// that a geometry of the paper's model is written exactly as before the extension.
+    /// `tilt` is written in every chain when some tilt is nonzero, and nowhere otherwise, and
+    /// the `[parallelogram]` section only when there is one, so that a geometry of the paper's
+    /// model is written exactly as before the extensions.
     pub fn to_toml_string(&self, header: &str) -> String {
         let mut out = String::new();
         for line in header.lines() {
@@ -418,6 +458,9 @@ impl Geometry {
             if self.is_tilted() {
                 let _ = writeln!(out, "tilt = {}", toml_float(chain.tilt.to_degrees()));
             }
+        }
+        if let Some(p) = &self.parallelogram {
+            p.write_toml(&mut out, toml_float);
         }
         out
     }

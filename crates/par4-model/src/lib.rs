@@ -34,6 +34,13 @@
 //! ([`Geometry::to_extended_vector`]). With every tilt zero the model is the paper's, computed
 //! by the same code as before the extension.
 //!
+//! A second extension relaxes hypotheses i and iv (a plate parallel to the base, perfect
+//! forearm parallelograms): the optional [`Geometry::parallelogram`] section describes unequal
+//! rods, unequal spacings and skewed bars ([`ParallelogramGeometry`], 24 defects with their own
+//! vector), and [`ParallelogramKinematics`] solves the closure with the small plate rotation
+//! omega they cause, to first order, and its effect on the reflector. [`Kinematics`] remains
+//! the model with perfect parallelograms.
+//!
 //! Units: mm and radians inside; geometry files use mm and degrees.
 //!
 //! ```
@@ -52,6 +59,7 @@ mod batch;
 mod error;
 mod geometry;
 mod kinematics;
+mod parallelogram;
 mod pose;
 mod scalar;
 mod singularity;
@@ -65,6 +73,15 @@ pub use geometry::{
 pub use kinematics::{
     AssemblyMode, ExtendedGeometryJacobian, FkmOptions, GeometryJacobian, IkmDerivatives,
     Kinematics,
+};
+pub use parallelogram::kinematics::{
+    PLATE_STATE_COUNT, ParallelogramKinematics, PlateDefectJacobian, PlateGeometryJacobian,
+    PlateJointJacobian, PlatePose, PlateStateJacobian,
+};
+pub use parallelogram::{
+    ChainParallelogram, DEFECT_KEYS, DEFECTS_PER_CHAIN, PARALLELOGRAM_PARAMETER_COUNT,
+    PARALLELOGRAM_PARAMETER_NAMES, ParallelogramGeometry, parallelogram_parameter_index,
+    parallelogram_parameter_kind,
 };
 pub use pose::{Joints, Pose, TOOL_AMPLIFICATION, plate_angle, tool_angle};
 pub use scalar::wrap_angle;

@@ -3,11 +3,14 @@
 //! smaller share, raw bytes through `Geometry::load` on a real file, whose errors must name it.
 
 use crate::mutate::{Input, Verdict, fuzz, mutated, no_panic, random_input};
-use par4_model::{Geometry, ModelError, PARAMETER_COUNT, PARAMETER_NAMES};
+use par4_model::{
+    Geometry, ModelError, PARALLELOGRAM_PARAMETER_NAMES, PARAMETER_COUNT, PARAMETER_NAMES,
+};
 use proptest::prelude::*;
 
 const NOMINAL: &str = include_str!("../../../../fixtures/par4_nominal.toml");
 const TILTED: &str = include_str!("../../../../fixtures/reference/tilt/tilted.toml");
+const PARALLELOGRAM: &str = include_str!("../../../../fixtures/parallelogram/defects.toml");
 
 /// What an accepted geometry must satisfy: what `validate` promises, checked independently.
 fn check_accepted(g: &Geometry) -> Result<Verdict, TestCaseError> {
@@ -25,6 +28,30 @@ fn check_accepted(g: &Geometry) -> Result<Verdict, TestCaseError> {
     }
     for (chain, c) in g.chains.iter().enumerate() {
         prop_assert!(c.tilt.is_finite(), "tilt{} = {} accepted", chain, c.tilt);
+    }
+    if let Some(p) = &g.parallelogram {
+        for (value, name) in p.defect_vector().iter().zip(PARALLELOGRAM_PARAMETER_NAMES) {
+            prop_assert!(value.is_finite(), "{} = {} accepted", name, value);
+        }
+        for (chain, c) in p.chains.iter().enumerate() {
+            prop_assert!(
+                c.bar_spacing.is_finite() && c.bar_spacing > 0.0,
+                "bar_spacing{} = {} accepted",
+                chain,
+                c.bar_spacing
+            );
+            prop_assert!(
+                c.plate_joint.iter().all(|v| v.is_finite()),
+                "plate_joint{} = {:?} accepted",
+                chain,
+                c.plate_joint
+            );
+        }
+        prop_assert!(
+            p.reflector.iter().all(|v| v.is_finite()),
+            "reflector = {:?} accepted",
+            p.reflector
+        );
     }
     Ok(Verdict::Accepted)
 }
@@ -98,4 +125,17 @@ fn mutated_tilted_geometry_files_never_panic() {
     // The optional `tilt` key of every chain, mutated as well.
     assert!(Geometry::from_toml_str(TILTED).unwrap().is_tilted());
     fuzz(4_000, mutated(TILTED.as_bytes().to_vec()), parse).assert_both("mutated tilted geometry");
+}
+
+#[test]
+fn mutated_parallelogram_sections_never_panic() {
+    // The optional `[parallelogram]` section, its arrays and its chain tables, mutated as well.
+    assert!(
+        Geometry::from_toml_str(PARALLELOGRAM)
+            .unwrap()
+            .parallelogram
+            .is_some()
+    );
+    fuzz(4_000, mutated(PARALLELOGRAM.as_bytes().to_vec()), parse)
+        .assert_both("mutated parallelogram geometry");
 }
