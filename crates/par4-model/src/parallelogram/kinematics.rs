@@ -148,6 +148,9 @@ pub struct ParallelogramKinematics {
     model: Kinematics,
     chains: [ChainConstants; 4],
     parallelogram: Option<ParallelogramGeometry>,
+    /// The parallelograms as used: [`Self::parallelogram`], or perfect ones with no lever arms
+    /// and a unit spacing weight (which then does not matter: every g_i is zero).
+    used: ParallelogramGeometry,
     h: f64,
 }
 
@@ -165,6 +168,9 @@ impl ParallelogramKinematics {
             model: geometry.kinematics(),
             chains: std::array::from_fn(|i| ChainConstants::new(geometry, i)),
             parallelogram: geometry.parallelogram,
+            used: geometry
+                .parallelogram
+                .unwrap_or_else(|| ParallelogramGeometry::perfect(1.0)),
             h: geometry.h,
         }
     }
@@ -179,15 +185,8 @@ impl ParallelogramKinematics {
         self.parallelogram.as_ref()
     }
 
-    /// The parallelograms as used: `None` is perfect parallelograms with no lever arms, and a
-    /// unit spacing weight (which then does not matter: every g_i is zero).
-    fn resolved(&self) -> ParallelogramGeometry {
-        self.parallelogram
-            .unwrap_or_else(|| ParallelogramGeometry::perfect(1.0))
-    }
-
     fn eval(&self, state: &[f64; PLATE_STATE_COUNT], joints: &Joints) -> [ChainEval; 4] {
-        let p = self.resolved();
+        let p = &self.used;
         let (sin_t, cos_t) = sin_cos(state[3]);
         let pose = Pose::new(state[0], state[1], state[2], state[3]);
         let omega = [state[4], state[5], state[6]];
@@ -250,7 +249,7 @@ impl ParallelogramKinematics {
     /// The derivative of chain `i`'s centre equation and of its share of the orientation
     /// equations along `t`.
     fn chain_derivative(&self, i: usize, ev: &ChainEval, omega: V3, t: &Tangent) -> (f64, V3) {
-        let p = self.resolved();
+        let p = &self.used;
         let par = &p.chains[i];
         let spacing = par.bar_spacing;
         let de = sub(t.tip, t.plate);
@@ -286,7 +285,7 @@ impl ParallelogramKinematics {
     }
 
     fn residuals_of(&self, ev: &[ChainEval; 4]) -> [f64; PLATE_STATE_COUNT] {
-        let p = self.resolved();
+        let p = &self.used;
         let mut out = [0.0; PLATE_STATE_COUNT];
         for i in 0..4 {
             let forearm = self.chains[i].forearm;
@@ -467,7 +466,7 @@ impl ParallelogramKinematics {
     }
 
     fn defect_jacobian_of(&self, ev: &[ChainEval; 4], omega: V3) -> PlateDefectJacobian {
-        let p = self.resolved();
+        let p = &self.used;
         let mut m = PlateDefectJacobian::zeros();
         for index in 0..PARALLELOGRAM_PARAMETER_COUNT {
             let (chain, local) = (index / DEFECTS_PER_CHAIN, index % DEFECTS_PER_CHAIN);
@@ -498,13 +497,13 @@ impl ParallelogramKinematics {
     /// omega), the reflector offset being [`ParallelogramGeometry::reflector`] (zero when there
     /// is no `[parallelogram]` section).
     pub fn reflector_point(&self, plate: &PlatePose) -> [f64; 3] {
-        let r = self.resolved().reflector;
+        let r = self.used.reflector;
         add(add(plate.pose.position(), r), cross(plate.rotation, r))
     }
 
     /// d(reflector point)/d(X, Y, Z, theta, omega): [I 0 -[r]x] (3 x 7).
     pub fn reflector_jacobian_state(&self) -> SMatrix<f64, 3, PLATE_STATE_COUNT> {
-        let r = self.resolved().reflector;
+        let r = self.used.reflector;
         let mut m = SMatrix::<f64, 3, PLATE_STATE_COUNT>::zeros();
         for a in 0..3 {
             m[(a, a)] = 1.0;
@@ -595,6 +594,11 @@ impl ParallelogramKinematics {
         if self.parallelogram.is_none() {
             return Ok((q0, [0.0; 3]));
         }
+        self.ikm_from(pose, q0)
+    }
+
+    /// Newton in (q, omega) from the joints `q0` of the paper's IKM and omega = 0.
+    fn ikm_from(&self, pose: &Pose, q0: Joints) -> Result<(Joints, [f64; 3]), ModelError> {
         let options = FkmOptions::default();
         let [x, y, z, t] = pose.to_array();
         let mut q = q0;
@@ -649,6 +653,81 @@ impl ParallelogramKinematics {
         })
     }
 
+    /// [`Self::fkm`] of many readings: the paper's vectorised [`Kinematics::fkm_batch`] for
+    /// the start of each, in chunks on the stack, then the scalar Newton on the seven
+    /// equations, one reading at a time (the defects have no lane kernel: cost in
+    /// `docs/performance.md`, "Non-perfect parallelograms"). Allocates nothing. The first
+    /// failure is returned as [`ModelError::Batch`] with its index.
+    ///
+    /// # Panics
+    /// If `guesses` or `out` is shorter than `joints`.
+    pub fn fkm_batch(
+        &self,
+        joints: &[Joints],
+        guesses: &[Pose],
+        out: &mut [PlatePose],
+    ) -> Result<(), ModelError> {
+        assert!(
+            guesses.len() >= joints.len() && out.len() >= joints.len(),
+            "fkm_batch: short slices"
+        );
+        let mut starts = [Pose::default(); BATCH_CHUNK];
+        for (chunk, first) in (0..joints.len()).step_by(BATCH_CHUNK).enumerate() {
+            let last = (first + BATCH_CHUNK).min(joints.len());
+            let n = last - first;
+            self.model
+                .fkm_batch(
+                    &joints[first..last],
+                    &guesses[first..last],
+                    &mut starts[..n],
+                )
+                .map_err(|e| offset_batch_error(e, chunk * BATCH_CHUNK))?;
+            for k in 0..n {
+                out[first + k] =
+                    self.refine(&joints[first + k], starts[k])
+                        .map_err(|e| ModelError::Batch {
+                            index: first + k,
+                            source: Box::new(e),
+                        })?;
+            }
+        }
+        Ok(())
+    }
+
+    /// [`Self::ikm`] of many poses: the paper's vectorised [`Kinematics::ikm_batch`] for the
+    /// start of each, then the scalar Newton in (q, omega). Allocates nothing; the first failure
+    /// is returned as [`ModelError::Batch`] with its index.
+    ///
+    /// # Panics
+    /// If `joints` or `rotations` is shorter than `poses`.
+    pub fn ikm_batch(
+        &self,
+        poses: &[Pose],
+        joints: &mut [Joints],
+        rotations: &mut [[f64; 3]],
+    ) -> Result<(), ModelError> {
+        assert!(
+            joints.len() >= poses.len() && rotations.len() >= poses.len(),
+            "ikm_batch: short slices"
+        );
+        self.model.ikm_batch(poses, &mut joints[..poses.len()])?;
+        if self.parallelogram.is_none() {
+            rotations[..poses.len()].fill([0.0; 3]);
+            return Ok(());
+        }
+        for (k, pose) in poses.iter().enumerate() {
+            let (q, omega) = self
+                .ikm_from(pose, joints[k])
+                .map_err(|e| ModelError::Batch {
+                    index: k,
+                    source: Box::new(e),
+                })?;
+            joints[k] = q;
+            rotations[k] = omega;
+        }
+        Ok(())
+    }
+
     /// d(X, Y, Z, theta, omega)/dq = -(df/ds)^-1 df/dq (7 x 4), by the implicit function
     /// theorem, at a solution of the closure.
     pub fn state_sensitivity_joints(
@@ -701,6 +780,20 @@ impl ParallelogramKinematics {
             residual,
             pivot: 0.0,
         })
+    }
+}
+
+/// Readings per chunk of the batch FKM's start (on the stack).
+const BATCH_CHUNK: usize = 64;
+
+/// A batch error of a chunk, with its index moved to the whole batch's.
+fn offset_batch_error(e: ModelError, offset: usize) -> ModelError {
+    match e {
+        ModelError::Batch { index, source } => ModelError::Batch {
+            index: index + offset,
+            source,
+        },
+        other => other,
     }
 }
 

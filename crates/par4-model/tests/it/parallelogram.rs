@@ -224,6 +224,9 @@ proptest! {
         let (q, omega) = model.ikm(&plate.pose).unwrap();
         let residual = model.closure_residuals(&PlatePose { pose: plate.pose, rotation: omega }, &q);
         prop_assert!(max_abs(&residual[..4]) < 1e-7, "{:?}", residual);
+        // The cold FKM starts from the paper's cold FKM: where that continuation fails (rarely,
+        // on tilted geometries), there is nothing of this model to test.
+        prop_assume!(g.kinematics().fkm_cold(&q).is_ok());
         let guess = Pose::new(plate.pose.x + 2.0, plate.pose.y - 3.0, plate.pose.z + 1.0, plate.pose.theta);
         for (label, back) in [("warm", model.fkm(&q, &guess).unwrap()), ("cold", model.fkm_cold(&q).unwrap())] {
             let d = back.to_array();
@@ -299,8 +302,10 @@ proptest! {
         for i in 0..4 {
             prop_assert!((qq.0[i] - q.0[i]).abs() <= 1e-12, "{:?} vs {:?}", qq, q);
         }
+        let paper_cold = paper.fkm_cold(&q);
+        prop_assume!(paper_cold.is_ok());
+        let paper_cold = paper_cold.unwrap();
         let cold = model.fkm_cold(&q).unwrap();
-        let paper_cold = paper.fkm_cold(&q).unwrap();
         prop_assert!(max_abs(&cold.rotation) <= 1e-15, "{:?}", cold.rotation);
         for (a, b) in cold.pose.to_array().iter().zip(paper_cold.to_array()) {
             prop_assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{:?} vs {:?}", cold.pose, paper_cold);
@@ -314,6 +319,86 @@ proptest! {
                 prop_assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "dx/dK ({}, {}): {} vs {}", r, c, a, b);
             }
         }
+    }
+}
+
+/// The batch FKM and IKM give the scalar results, element for element, and name the element
+/// that fails.
+#[test]
+fn batch_kinematics_are_the_scalar_ones() {
+    let g = Geometry::from_toml_str(DEFECTS).unwrap();
+    let model = g.parallelogram_kinematics();
+    let paper = g.kinematics();
+    let mut poses = Vec::new();
+    for x in [-200.0, -50.0, 100.0, 250.0] {
+        for y in [-300.0, -150.0, 0.0, 150.0] {
+            for (z, theta) in [
+                (-350.0, -30.0),
+                (-450.0, 10.0),
+                (-550.0, 40.0),
+                (-500.0, -5.0),
+            ] {
+                let pose = Pose::from_degrees(x, y, z, theta);
+                if paper.in_workspace(&pose, &WorkspaceLimits::default()) {
+                    poses.push(pose);
+                }
+            }
+        }
+    }
+    // More than one chunk of the batch FKM.
+    while poses.len() < 150 {
+        let p = poses[poses.len() % 20];
+        poses.push(Pose::new(p.x + 0.5, p.y - 0.25, p.z, p.theta));
+    }
+    let mut joints = vec![Joints::default(); poses.len()];
+    let mut rotations = vec![[0.0; 3]; poses.len()];
+    model
+        .ikm_batch(&poses, &mut joints, &mut rotations)
+        .unwrap();
+    for (k, pose) in poses.iter().enumerate() {
+        let (q, omega) = model.ikm(pose).unwrap();
+        for i in 0..4 {
+            assert!(
+                (q.0[i] - joints[k].0[i]).abs() <= 1e-13,
+                "{k}: {q:?} vs {:?}",
+                joints[k]
+            );
+        }
+        assert!(
+            max_abs(&[
+                omega[0] - rotations[k][0],
+                omega[1] - rotations[k][1],
+                omega[2] - rotations[k][2]
+            ]) <= 1e-15
+        );
+    }
+    let mut out = vec![PlatePose::default(); poses.len()];
+    model.fkm_batch(&joints, &poses, &mut out).unwrap();
+    for (k, pose) in poses.iter().enumerate() {
+        let scalar = model.fkm(&joints[k], pose).unwrap();
+        let (a, b) = (scalar.to_array(), out[k].to_array());
+        for c in 0..PLATE_STATE_COUNT {
+            assert!(
+                (a[c] - b[c]).abs() <= 1e-12 * a[c].abs().max(1.0),
+                "{k}: {a:?} vs {b:?}"
+            );
+        }
+    }
+    // An unreachable reading in the second chunk is named by its index.
+    let mut bad = joints.clone();
+    bad[70] = Joints([3.0, -3.0, 3.0, -3.0]);
+    match model.fkm_batch(&bad, &poses, &mut out).unwrap_err() {
+        ModelError::Batch { index, .. } => assert_eq!(index, 70),
+        other => panic!("{other:?}"),
+    }
+    let mut far = poses.clone();
+    far[3] = Pose::new(0.0, -50.0, -2000.0, 0.0);
+    match model
+        .ikm_batch(&far, &mut joints, &mut rotations)
+        .unwrap_err()
+    {
+        ModelError::Batch { index, .. } => assert_eq!(index, 3),
+        other => panic!("{other:?}"),
     }
 }
 
@@ -481,7 +566,7 @@ fn first_order_model_matches_the_exact_closure_to_second_order() {
     }
     assert!(poses.len() >= 8, "{} poses", poses.len());
     let mut previous: Option<f64> = None;
-    for scale_factor in [1.0, 0.5, 0.25] {
+    for scale_factor in [4.0, 2.0, 1.0, 0.5, 0.25] {
         let scaled = p
             .with_defect_vector(&p.defect_vector().map(|d| d * scale_factor))
             .unwrap();
