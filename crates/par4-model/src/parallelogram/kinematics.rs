@@ -501,7 +501,8 @@ impl ParallelogramKinematics {
         add(add(plate.pose.position(), r), cross(plate.rotation, r))
     }
 
-    /// d(reflector point)/d(X, Y, Z, theta, omega): [I 0 -[r]x] (3 x 7).
+    /// d(reflector point)/d(X, Y, Z, theta, omega): `[I 0 -[r]x]` (3 x 7), with `[r]x` the
+    /// cross-product matrix of the reflector offset.
     pub fn reflector_jacobian_state(&self) -> SMatrix<f64, 3, PLATE_STATE_COUNT> {
         let r = self.used.reflector;
         let mut m = SMatrix::<f64, 3, PLATE_STATE_COUNT>::zeros();

@@ -218,6 +218,25 @@ proptest! {
         }
     }
 
+    /// The reflector's derivative with respect to the plate state, [I 0 -[r]x], against central
+    /// differences of `reflector_point`.
+    #[test]
+    fn reflector_jacobian_matches_differences((g, plate, _q) in case()) {
+        let model = g.parallelogram_kinematics();
+        let analytic = model.reflector_jacobian_state();
+        for var in 0..PLATE_STATE_COUNT {
+            let step = if var < 4 { 1e-3 } else { 1e-6 };
+            let numeric = richardson(|d| {
+                let mut s = plate.to_array();
+                s[var] += d;
+                model.reflector_point(&PlatePose::from_array(s))
+            }, step);
+            let column: Vec<f64> = (0..3).map(|r| analytic[(r, var)]).collect();
+            // Coordinates of about 1e3 mm, known to a few ulp.
+            assert_derivative(&column, &numeric, 1e-9, 8.0 * f64::EPSILON * 1e3 / step, &format!("dR/ds column {var}"))?;
+        }
+    }
+
     #[test]
     fn ikm_fkm_round_trip((g, plate, _q) in case_with_defects(0.2)) {
         let model = g.parallelogram_kinematics();
