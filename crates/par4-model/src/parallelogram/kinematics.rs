@@ -529,6 +529,7 @@ impl ParallelogramKinematics {
         let lever = self.chains[0].forearm;
         let mut s = start;
         let mut residual = f64::INFINITY;
+        let mut previous_move = f64::INFINITY;
         for iteration in 1..=options.max_iterations {
             let ev = self.eval(&s, joints);
             let f = self.residuals_of(&ev);
@@ -551,9 +552,16 @@ impl ParallelogramKinematics {
             if !moved.is_finite() {
                 break;
             }
-            if moved <= options.tolerance {
+            // As in the paper's FKM: Newton converges quadratically, so the error left after
+            // this step is about moved^3 / previous^2, and stopping on that estimate saves the
+            // final confirming iteration.
+            let remaining_error = moved * moved * (moved / (previous_move * previous_move));
+            if moved <= options.tolerance
+                || (moved < 1e-3 && remaining_error <= 0.01 * options.tolerance)
+            {
                 return Ok(PlatePose::from_array(s));
             }
+            previous_move = moved;
         }
         Err(ModelError::NotConverged {
             iterations: options.max_iterations,
