@@ -15,8 +15,9 @@
 //! - [`identify_distances`]: the distance problem, solved by [`levenberg_marquardt`] (MINPACK
 //!   lmder: scaled trust region on faer), each point's assembly mode tracked, with
 //!   [`Identifiability`] (SVD of the column-scaled Jacobian, null space in named parameters)
-//!   and [`Uncertainty`] (sigma^2 (J^T J)^-1, correlations) before and after. By default
-//!   ([`Start::Inverse`]) the distance solve starts from the estimate of the inverse
+//!   and [`Uncertainty`] (propagated from the noise of the measured points, correlations)
+//!   before and after ([`predict_distance_uncertainty`]: the same for a planned campaign). By
+//!   default ([`Start::Inverse`]) the distance solve starts from the estimate of the inverse
 //!   formulation below (two stages); with `pairs` large it accumulates J^T J and J^T r pair by
 //!   pair ([`DistanceSolver`], [`StreamedDistanceProblem`]) instead of storing J;
 //! - [`identify_inverse`]: the inverse (IKM-residual) formulation,
@@ -110,6 +111,7 @@ pub use pipeline::{
     IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage, PositionDetails,
     PositionIdentification, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start, identify,
     identify_distances, identify_ikm, identify_inverse, identify_positions,
+    predict_distance_uncertainty,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;

@@ -315,7 +315,9 @@ impl IdentifyReport<'_> {
         let u = &r.uncertainty;
         let _ = writeln!(
             s,
-            "Standard deviations from sigma^2 (J^T J)^-1 with sigma = sqrt(RSS / (m - n)) = {} mm ({} degrees of freedom).\n",
+            "Standard deviations propagated from the noise of the measured points, estimated from the residuals at {} mm per coordinate: the sandwich (J^T J)^-1 J^T Sigma J (J^T J)^-1 (docs/identification.md). Residual sigma = sqrt(RSS / (m - n)) = {} mm ({} degrees of freedom).\n",
+            u.point_noise_mm
+                .map_or("n/a".to_owned(), |v| format!("{v:.5}")),
             u.sigma.map_or("n/a".to_owned(), |v| format!("{v:.5}")),
             u.degrees_of_freedom
         );

@@ -340,6 +340,7 @@ fn summary_json(
         "identifiability": spectrum(&result.identifiability_after),
         "identifiability_at_nominal": spectrum(&result.identifiability_before),
         "sigma_mm": result.uncertainty.sigma,
+        "point_noise_mm": result.uncertainty.point_noise_mm,
         "degrees_of_freedom": result.uncertainty.degrees_of_freedom,
         "estimates": estimates(result).iter().map(|(name, nominal, identified, delta, std, unit)| json!({
             "name": name, "nominal": nominal, "identified": identified, "delta": delta,

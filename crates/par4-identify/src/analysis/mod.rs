@@ -4,7 +4,9 @@
 //!
 //! - [`identifiability`]: rank, condition number, singular values and the null space, with
 //!   the rigid motions of the base named;
-//! - [`uncertainty`]: standard deviations and correlations, sigma^2 (J^T J)^+;
+//! - [`uncertainty`]: standard deviations and correlations: sigma^2 (J^T J)^+ for independent
+//!   residuals, and the sandwich (J^T J)^+ J^T Sigma_r J (J^T J)^+ with Sigma_r propagated from
+//!   the noise of the measured points for distances and joint residuals;
 //! - [`spectrum`]: the scaled SVD they share, from J, from `J^T J`, or from a reduced
 //!   information matrix.
 
@@ -19,10 +21,13 @@ use faer::MatRef;
 use par4_model::{Geometry, ParameterKind};
 
 use crate::ParameterSelection;
+use crate::problem::point_noise::PointNoise;
 use crate::problem::position::FRAME_PARAMETER_NAMES;
 use identifiability::identifiability_from;
 use spectrum::{normal_svd, scaled_svd};
-use uncertainty::{uncertainty_from, uncertainty_from_rss};
+use uncertainty::{
+    uncertainty_from, uncertainty_from_rss, uncertainty_predicted, uncertainty_sandwich,
+};
 
 /// What one column of a Jacobian stands for.
 #[derive(Debug, Clone, PartialEq)]
@@ -192,5 +197,99 @@ pub(crate) fn analyse_information(
     (
         identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
         uncertainty_from_rss(svd.as_ref(), n, sum_of_squares, degrees_of_freedom, rcond),
+    )
+}
+
+/// [`analyse_solution`] for residuals driven by the noise of the measured points (`noise`):
+/// the covariance is the sandwich of `uncertainty.rs`, with the point noise estimated from
+/// the residuals.
+pub(crate) fn analyse_solution_propagated(
+    jacobian: MatRef<'_, f64>,
+    residuals: &[f64],
+    noise: &PointNoise,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> (Identifiability, Uncertainty) {
+    let (m, n) = (jacobian.nrows(), jacobian.ncols());
+    let svd = scaled_svd(jacobian);
+    let rss: f64 = residuals.iter().map(|r| r * r).sum();
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_sandwich(svd.as_ref(), n, rss, m.saturating_sub(n), noise, rcond),
+    )
+}
+
+/// [`analyse_solution_normal`] for residuals driven by the noise of the measured points.
+pub(crate) fn analyse_solution_normal_propagated(
+    jtj: MatRef<'_, f64>,
+    residual_count: usize,
+    sum_of_squares: f64,
+    noise: &PointNoise,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> (Identifiability, Uncertainty) {
+    let n = jtj.ncols();
+    let svd = normal_svd(jtj, residual_count);
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_sandwich(
+            svd.as_ref(),
+            n,
+            sum_of_squares,
+            residual_count.saturating_sub(n),
+            noise,
+            rcond,
+        ),
+    )
+}
+
+/// [`analyse_information`] for residuals driven by the noise of the measured points, `noise`
+/// projected like the information (the eliminated unknowns taken out).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn analyse_information_propagated(
+    information: MatRef<'_, f64>,
+    residual_count: usize,
+    sum_of_squares: f64,
+    degrees_of_freedom: usize,
+    noise: &PointNoise,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
+    rcond: f64,
+) -> (Identifiability, Uncertainty) {
+    let n = information.ncols();
+    let svd = normal_svd(information, residual_count);
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_sandwich(
+            svd.as_ref(),
+            n,
+            sum_of_squares,
+            degrees_of_freedom,
+            noise,
+            rcond,
+        ),
+    )
+}
+
+/// The sandwich covariance predicted for a known point noise `point_sigma` (mm per
+/// coordinate), from the normal equations `J^T J` of an m-row Jacobian and the coupling of
+/// the point noise.
+pub(crate) fn predict_uncertainty(
+    jtj: MatRef<'_, f64>,
+    residual_count: usize,
+    noise: &PointNoise,
+    point_sigma: f64,
+    rcond: f64,
+) -> Uncertainty {
+    let n = jtj.ncols();
+    uncertainty_predicted(
+        normal_svd(jtj, residual_count).as_ref(),
+        n,
+        residual_count.saturating_sub(n),
+        noise,
+        point_sigma,
+        rcond,
     )
 }

@@ -10,8 +10,8 @@ use super::inverse::fit_inverse;
 use super::result::{Before, Identification, InverseStage, NAN_POSE, Solution};
 use super::{IdentifyOptions, Start, identify_positions};
 use crate::analysis::{
-    analyse_identifiability, analyse_identifiability_normal, analyse_solution,
-    analyse_solution_normal,
+    analyse_identifiability, analyse_identifiability_normal, analyse_solution_normal_propagated,
+    analyse_solution_propagated,
 };
 use crate::campaign::SubCampaign;
 use crate::problem::distance::DistanceProblem;
@@ -211,9 +211,10 @@ impl<'a> Engine<'a> {
                 if !evaluated {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
                 }
-                let (identifiability, uncertainty) = analyse_solution(
+                let (identifiability, uncertainty) = analyse_solution_propagated(
                     jacobian.as_ref(),
                     &residuals,
+                    &problem.point_noise(),
                     &selection.columns(),
                     &geometry,
                     rcond,
@@ -246,10 +247,11 @@ impl<'a> Engine<'a> {
                 else {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
                 };
-                let (identifiability, uncertainty) = analyse_solution_normal(
+                let (identifiability, uncertainty) = analyse_solution_normal_propagated(
                     jtj.as_ref(),
                     m,
                     sum_of_squares,
+                    &problem.point_noise(),
                     &selection.columns(),
                     &geometry,
                     rcond,

@@ -11,7 +11,10 @@ use super::result::{
     ResidualStats, Solution,
 };
 use super::{Before, IdentifyOptions};
-use crate::analysis::{Identifiability, Uncertainty, analyse_information, with_frame_columns};
+use crate::analysis::{
+    Identifiability, Uncertainty, analyse_information, analyse_information_propagated,
+    with_frame_columns,
+};
 use crate::problem::fkm_each;
 use crate::problem::inverse::{InverseProblem, THETA_SCAN_STEP};
 use crate::solver::{
@@ -391,11 +394,18 @@ pub(crate) fn fit_inverse(
                         what: "the joint derivatives",
                     }
                 })?;
-            let (identifiability_after, uncertainty) = analyse_information(
+            let noise = problem
+                .point_noise(&x, &thetas)
+                .ok_or(IdentifyError::NotEvaluable {
+                    stage: Stage::Solution,
+                    what: "the joint derivatives",
+                })?;
+            let (identifiability_after, uncertainty) = analyse_information_propagated(
                 information.as_ref(),
                 m,
                 crate::solver::sum_of_squares(&residuals),
                 m.saturating_sub(ns + used.len()),
+                &noise,
                 &columns,
                 &geometry,
                 options.solver.rank_rcond,

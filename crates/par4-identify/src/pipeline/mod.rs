@@ -9,6 +9,7 @@
 //! - [`inverse`]: the inverse (IKM-residual) formulation, its rounds, pending rows and misfit
 //!   re-solves;
 //! - [`positions`]: the position formulation with the tracker frame;
+//! - [`predict`]: the uncertainty a campaign is predicted to give before it is measured;
 //! - [`result`]: what they return.
 //!
 //! [`identify`] dispatches on the formulation, once, for the command line and the simulation
@@ -18,12 +19,14 @@ mod distances;
 mod inverse;
 mod options;
 mod positions;
+mod predict;
 mod result;
 
 pub use distances::identify_distances;
 pub use inverse::{identify_ikm, identify_inverse};
 pub use options::{DistanceSolver, Formulation, IdentifyOptions, STREAMED_JACOBIAN_ENTRIES, Start};
 pub use positions::identify_positions;
+pub use predict::predict_distance_uncertainty;
 pub use result::{
     ExcludedRow, Exclusion, Identification, Identified, IkmIdentification, InverseIdentification,
     InverseStage, PositionDetails, PositionIdentification, ResidualStats, Restart,

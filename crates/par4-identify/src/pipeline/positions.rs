@@ -84,13 +84,16 @@ pub fn identify_positions(
             "the identified geometry",
         ));
     }
-    let (identifiability_after, uncertainty) = analyse_solution(
+    let (identifiability_after, mut uncertainty) = analyse_solution(
         jacobian.as_ref(),
         &residuals_after,
         &columns,
         &geometry,
         rcond,
     );
+    // Each residual is one coordinate of one measured point: the residual noise is the
+    // point noise, independent from residual to residual, and sigma^2 (J^T J)^+ is exact.
+    uncertainty.point_noise_mm = uncertainty.sigma;
     let poses = problem.accepted_poses().to_vec();
     let before = Before {
         nominal: *nominal,

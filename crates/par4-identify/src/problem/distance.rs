@@ -5,6 +5,7 @@ use faer::{Mat, MatMut};
 use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
 
 use super::measured_distances;
+use super::point_noise::{PointNoise, distance_point_noise};
 use super::tracking::ModeTracker;
 use crate::campaign::point_distance;
 use crate::solver::{EvaluationFailed, LeastSquaresProblem};
@@ -21,6 +22,7 @@ pub struct DistanceProblem<'a> {
     base: [f64; PARAMETER_COUNT],
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
+    points: &'a [[f64; 3]],
     pairs: &'a [(usize, usize)],
     measured: Vec<f64>,
     tracker: ModeTracker,
@@ -88,6 +90,7 @@ impl<'a> DistanceProblem<'a> {
             base: geometry.to_vector(),
             selection,
             joints,
+            points: campaign.points(),
             pairs,
             measured: measured_distances(campaign.points(), pairs),
             tracker: ModeTracker::new(geometry, joints, start_poses, selection.len()),
@@ -122,6 +125,17 @@ impl<'a> DistanceProblem<'a> {
     /// The row and cause of the last evaluation that failed.
     pub fn last_failure(&self) -> Option<&(usize, RowFailure)> {
         self.tracker.last_failure()
+    }
+
+    /// How the noise of the measured points reaches the residuals, at the linearisation of
+    /// the last Jacobian.
+    pub(crate) fn point_noise(&self) -> PointNoise {
+        distance_point_noise(
+            &self.tracker,
+            self.selection.len(),
+            self.points,
+            Some(self.pairs),
+        )
     }
 }
 

@@ -16,6 +16,7 @@ use faer::MatMut;
 use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
 use rayon::prelude::*;
 
+use super::point_noise::{PointNoise, distance_point_noise};
 use super::tracking::ModeTracker;
 use crate::campaign::point_distance;
 use crate::solver::{CompensatedSum, EvaluationFailed, NormalEquationsProblem};
@@ -260,6 +261,20 @@ impl<'a> StreamedDistanceProblem<'a> {
     /// The row and cause of the last evaluation that failed.
     pub fn last_failure(&self) -> Option<&(usize, RowFailure)> {
         self.tracker.last_failure()
+    }
+
+    /// How the noise of the measured points reaches the residuals, at the linearisation of
+    /// the last `normal_equations` point.
+    pub(crate) fn point_noise(&self) -> PointNoise {
+        distance_point_noise(
+            &self.tracker,
+            self.selection.len(),
+            self.points,
+            match self.pairs {
+                Pairs::All { .. } => None,
+                Pairs::Listed(list) => Some(list),
+            },
+        )
     }
 
     /// D^r of every pair, in the order of [`Self::model_distances`] (the pair order).

@@ -27,6 +27,7 @@ use par4_model::{
     Geometry, Joints, Kinematics, PARAMETER_COUNT, PARAMETERS_PER_CHAIN, Pose, wrap_angle,
 };
 
+use super::point_noise::PointNoise;
 use crate::frame::frame_rotation;
 use crate::solver::{BlockSparseProblem, EvaluationFailed};
 use crate::{ParameterSelection, RigidTransform};
@@ -253,6 +254,62 @@ impl<'a> InverseProblem<'a> {
             }
             _ => f64::INFINITY,
         }
+    }
+
+    /// How the noise of the measured points reaches the joint residuals at the shared unknowns
+    /// `x` and plate rotations `thetas`, each point's theta projected out as the Schur
+    /// complement eliminates it; None where the IKM cannot be differentiated.
+    ///
+    /// The residuals of point k move with its measured point by A_k = dr_k/dm_k, which is the
+    /// block of the frame's translation columns turned by the frame's rotation; for an
+    /// isotropic noise only A_k A_k^T matters, and the rotation drops out of it. With t_k the
+    /// theta column and P_k = I - t_k t_k^T / |t_k|^2, the reduced rows are P_k J_k, so the
+    /// coupling is sum_k (A_k^T P_k J_k)^T (A_k^T P_k J_k) and the trace sum_k tr(P_k A_k A_k^T).
+    pub(crate) fn point_noise(&self, x: &[f64], thetas: &[f64]) -> Option<PointNoise> {
+        let context = self.context_at(x)?;
+        let ns = self.selection.len() + 6;
+        let mut rows = faer::Mat::<f64>::zeros(4, ns);
+        let mut reduced = vec![0.0; 4 * ns];
+        let mut coupled = vec![0.0; 3 * ns];
+        let mut total = PointNoise::zeros(ns);
+        for (k, &theta) in thetas.iter().enumerate() {
+            let t = self.point_jacobian(&context, theta, k, 0, &mut rows.as_mut())?;
+            let tt: f64 = t.iter().map(|v| v * v).sum();
+            let translation = |i: usize, a: usize| rows[(i, ns - 3 + a)];
+            for c in 0..ns {
+                let along = if tt > 0.0 {
+                    (0..4).map(|i| t[i] * rows[(i, c)]).sum::<f64>() / tt
+                } else {
+                    0.0
+                };
+                for i in 0..4 {
+                    reduced[i * ns + c] = rows[(i, c)] - t[i] * along;
+                }
+            }
+            for a in 0..3 {
+                for c in 0..ns {
+                    coupled[a * ns + c] = (0..4)
+                        .map(|i| translation(i, a) * reduced[i * ns + c])
+                        .sum();
+                }
+                let norm: f64 = (0..4).map(|i| translation(i, a).powi(2)).sum();
+                let along_theta: f64 = (0..4).map(|i| translation(i, a) * t[i]).sum();
+                total.trace += norm
+                    - if tt > 0.0 {
+                        along_theta * along_theta / tt
+                    } else {
+                        0.0
+                    };
+            }
+            for i in 0..ns {
+                for j in 0..ns {
+                    total.coupling[i * ns + j] += (0..3)
+                        .map(|a| coupled[a * ns + i] * coupled[a * ns + j])
+                        .sum::<f64>();
+                }
+            }
+        }
+        Some(total)
     }
 
     /// The Jacobian rows of point k at plate rotation theta: the shared entries of its 4

@@ -7,11 +7,14 @@
 //! - [`position`]: the measured points themselves with the tracker frame (eq. 22-25);
 //! - [`inverse`]: the joint residuals of the closed-form IKM at the registered points, with a
 //!   plate rotation per point (block sparse);
+//! - [`point_noise`]: how the noise of the measured points reaches the distances, for the
+//!   uncertainty of the estimates;
 //! - [`tracking`]: how the nested formulations follow each point's assembly mode.
 
 pub(crate) mod distance;
 pub(crate) mod distance_streamed;
 pub(crate) mod inverse;
+pub(crate) mod point_noise;
 pub(crate) mod position;
 pub(crate) mod tracking;
 

@@ -5,6 +5,7 @@
 //! - `inverse`: the IKM-residual formulation and the two-stage pipeline;
 //! - `jacobian`: the analytic Jacobian of the distance residuals against finite differences;
 //! - `streamed`: the streamed normal equations against the dense Jacobian;
+//! - `uncertainty`: the reported standard deviations against the spread of the errors;
 //! - `registration`: the closed-form rigid registration of eq. 22-25;
 //! - `solver`: the Levenberg-Marquardt core on the Moré-Garbow-Hillstrom problems;
 //! - `measurements`, `fuzz_readers`: the readers on the import fixtures, bad inputs and fuzz;
@@ -28,3 +29,4 @@ mod mutate;
 mod registration;
 mod solver;
 mod streamed;
+mod uncertainty;
