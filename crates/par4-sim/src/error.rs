@@ -124,6 +124,14 @@ pub enum SimError {
         /// Its error.
         message: String,
     },
+    /// A row of the existing campaign of a plan that the nominal cannot assemble.
+    #[error("row {row} of the existing campaign: the nominal cannot assemble its joints: {reason}")]
+    ExistingRow {
+        /// The row (1-based).
+        row: usize,
+        /// Why.
+        reason: String,
+    },
     /// A point-set computation (registration) failed; the error is the source.
     #[error("{context}")]
     Registration {

@@ -9,7 +9,9 @@
 //!   with quantiles over runs of the distance errors before and after, the parameter errors
 //!   and the true accuracy of the identified model on fresh noise-free poses;
 //! - [`validate`]: runs of "calibrate, then validate before and after", with the three
-//!   validations of section IV-E.3.
+//!   validations of section IV-E.3;
+//! - [`plan`]: planning a campaign before measuring it (poses, pairs, predicted uncertainty)
+//!   and checking the plan on simulated true robots.
 //!
 //! A campaign is built as a controller and a tracker would build it: commanded poses in the
 //! usable workspace ([`sample_poses`]), joint readings from the nominal IKM, the real pose from
@@ -34,6 +36,7 @@
 mod config;
 mod error;
 mod measure;
+pub mod plan;
 mod sampling;
 mod simulate;
 mod stats;

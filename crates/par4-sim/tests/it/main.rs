@@ -6,5 +6,6 @@
 
 mod determinism;
 mod measures;
+mod plan;
 mod sampling;
 mod studies;
