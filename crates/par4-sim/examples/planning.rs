@@ -127,6 +127,14 @@ fn main() {
                         pairs,
                         ..PlanConfig::default()
                     };
+                    if pairs.pair_count(points) < config.selection.len() {
+                        println!(
+                            "| {points}, {name} | {} distances for {} parameters: not identifiable | | | |",
+                            pairs.pair_count(points),
+                            config.selection.len()
+                        );
+                        continue;
+                    }
                     random_row(&config, &format!("{points}, {name}, random"), runs);
                     row(
                         &format!("{points}, {name}, boundary"),

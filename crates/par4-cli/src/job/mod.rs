@@ -16,7 +16,8 @@
 //! - `settings.rs`: keys shared between kinds (`[solver]`, `parameters`, `start`);
 //! - `measurements.rs`: the `measurements` key of an identify job;
 //! - `identify.rs`: `kind = "identify"`;
-//! - `study.rs`: `kind = "simulate"` and `kind = "validate"`.
+//! - `study.rs`: `kind = "simulate"` and `kind = "validate"`;
+//! - `plan.rs`: `kind = "plan"`.
 //!
 //! Every module of `job/` names its siblings through `super::`, never `crate::`: the fuzz test
 //! of the binary compiles these files on their own (`tests/it/fuzz.rs`).
@@ -30,6 +31,7 @@ use toml::Spanned;
 
 mod identify;
 mod measurements;
+mod plan;
 mod settings;
 mod source;
 mod study;
@@ -38,9 +40,11 @@ mod testing;
 
 pub use identify::{IdentifyJob, Pairs, ResidualMode};
 pub use measurements::Measurements;
+pub use plan::PlanJob;
 pub use study::{Study, StudyJob};
 
 use identify::RawIdentifyJob;
+use plan::RawPlanJob;
 use source::{Located, Source};
 use study::RawStudyJob;
 
@@ -53,11 +57,13 @@ pub enum JobKind {
     Simulate,
     /// Validate an identified geometry on held-out measurements.
     Validate,
+    /// Plan the poses of a campaign before measuring it.
+    Plan,
 }
 
 impl JobKind {
     /// Every kind, in the order listed in messages.
-    pub const ALL: [Self; 3] = [Self::Identify, Self::Simulate, Self::Validate];
+    pub const ALL: [Self; 4] = [Self::Identify, Self::Simulate, Self::Validate, Self::Plan];
 
     /// The value of `kind` in a job file.
     pub const fn name(self) -> &'static str {
@@ -65,6 +71,7 @@ impl JobKind {
             Self::Identify => "identify",
             Self::Simulate => "simulate",
             Self::Validate => "validate",
+            Self::Plan => "plan",
         }
     }
 
@@ -105,6 +112,8 @@ pub enum JobConfig {
     Identify(IdentifyJob),
     /// `kind = "simulate"` or `kind = "validate"`.
     Study(StudyJob),
+    /// `kind = "plan"`.
+    Plan(PlanJob),
 }
 
 impl Job {
@@ -163,6 +172,13 @@ impl Job {
                     source: &source,
                 })?)
             }
+            JobKind::Plan => {
+                let raw: RawPlanJob = source.parse()?;
+                JobConfig::Plan(PlanJob::try_from(Located {
+                    raw,
+                    source: &source,
+                })?)
+            }
         };
         Ok(Self {
             label,
@@ -180,6 +196,7 @@ impl Job {
                 Study::Simulate(_) => JobKind::Simulate,
                 Study::Validate(_) => JobKind::Validate,
             },
+            JobConfig::Plan(_) => JobKind::Plan,
         }
     }
 
@@ -188,6 +205,7 @@ impl Job {
         match &self.config {
             JobConfig::Identify(job) => &job.output,
             JobConfig::Study(job) => &job.output,
+            JobConfig::Plan(job) => &job.output,
         }
     }
 
@@ -196,6 +214,7 @@ impl Job {
         match &self.config {
             JobConfig::Identify(job) => job.summary(),
             JobConfig::Study(job) => job.summary(),
+            JobConfig::Plan(job) => job.summary(),
         }
     }
 }

@@ -2,6 +2,7 @@
 //! self-contained `report.html` with the same figures inline.
 
 mod figures;
+mod plan_figures;
 
 use std::fmt::Write as _;
 
@@ -13,6 +14,7 @@ use crate::job::IdentifyJob;
 use crate::run::identify::estimates;
 
 pub use figures::{correlation_heatmap, distance_errors, histogram, html_escape, spectrum};
+pub use plan_figures::{accuracy_map, poses_view, std_against_random};
 
 /// File name and SVG text of each figure of an identification report.
 pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
@@ -71,7 +73,48 @@ pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
             "correlation.svg".to_owned(),
             correlation_heatmap(&names, &correlation),
         ),
+        (
+            "accuracy_map.svg".to_owned(),
+            match identified_accuracy_map(result) {
+                Some(map) => accuracy_map(
+                    &map.xs,
+                    &map.ys,
+                    &map.values,
+                    &format!(
+                        "predicted std of the plate point of the identified geometry, z = {:.0} mm",
+                        map.z_mm
+                    ),
+                ),
+                None => accuracy_map(&[], &[], &[], "no covariance"),
+            },
+        ),
     ]
+}
+
+/// The predicted position accuracy of the identified geometry (the covariance of the selected
+/// parameters) on the slice through the middle of the campaign's poses, within the default
+/// workspace limits; None without a finite covariance or poses.
+pub fn identified_accuracy_map(result: &Identification) -> Option<par4_sim::plan::AccuracyMap> {
+    let n = result.selection.len();
+    let covariance: Vec<Vec<f64>> = result
+        .uncertainty
+        .covariance
+        .iter()
+        .take(n)
+        .map(|row| row.iter().take(n).copied().collect())
+        .collect();
+    let finite = covariance.len() == n && covariance.iter().flatten().all(|v| v.is_finite());
+    if !finite || !result.poses.iter().any(|p| p.x.is_finite()) {
+        return None;
+    }
+    Some(par4_sim::plan::accuracy_map_over(
+        &result.geometry,
+        &result.selection,
+        &covariance,
+        &par4_model::WorkspaceLimits::default(),
+        &result.poses,
+        crate::run::plan::MAP_STEPS,
+    ))
 }
 
 /// Everything an identification report shows.
@@ -336,6 +379,17 @@ impl IdentifyReport<'_> {
             );
         }
         sections.push(("Estimates".to_owned(), s));
+
+        if let Some(map) = identified_accuracy_map(r) {
+            let (max, median) = map.max_and_median();
+            sections.push((
+                "Predicted accuracy".to_owned(),
+                format!(
+                    "The predicted standard deviation of the plate point of the identified geometry, sqrt(tr(S Cov S^T)) with S = dp/dK and Cov the covariance of the estimates above, on the slice z = {:.1} mm (theta 0) through the middle of the measured poses, within the default workspace limits (grey outside): median {median:.4} mm, largest {max:.4} mm.\n\n![Predicted accuracy map](accuracy_map.svg)\n",
+                    map.z_mm
+                ),
+            ));
+        }
 
         let mut s = String::new();
         for (label, i) in [

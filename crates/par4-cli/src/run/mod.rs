@@ -11,6 +11,7 @@
 //! [`ExitKind::Numerical`]: crate::exit::ExitKind::Numerical
 
 pub mod identify;
+pub mod plan;
 pub mod study;
 
 use crate::exit::CliError;
@@ -32,5 +33,6 @@ pub fn run(job: &Job, out: &OutputDir) -> Result<RunOutcome, CliError> {
     match &job.config {
         JobConfig::Identify(config) => identify::run_identify(config, out),
         JobConfig::Study(config) => study::run_study(config, out),
+        JobConfig::Plan(config) => plan::run_plan(config, out),
     }
 }

@@ -582,3 +582,35 @@ pub fn accuracy_map(
         values,
     }
 }
+
+/// The [`AccuracyMap`] of `covariance` on the slice through the middle of the heights of
+/// `poses`, over their horizontal extent (poses with NaN coordinates are ignored).
+pub fn accuracy_map_over(
+    geometry: &Geometry,
+    selection: &ParameterSelection,
+    covariance: &[Vec<f64>],
+    limits: &WorkspaceLimits,
+    poses: &[Pose],
+    steps: usize,
+) -> AccuracyMap {
+    let extent = |f: fn(&Pose) -> f64| {
+        poses
+            .iter()
+            .map(f)
+            .filter(|v| v.is_finite())
+            .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+                [lo.min(v), hi.max(v)]
+            })
+    };
+    let (x, y, z) = (extent(|p| p.x), extent(|p| p.y), extent(|p| p.z));
+    accuracy_map(
+        geometry,
+        selection,
+        covariance,
+        limits,
+        x,
+        y,
+        0.5 * (z[0] + z[1]),
+        steps,
+    )
+}
