@@ -343,6 +343,25 @@ pub enum IdentifyError {
         /// Why rows could not be used, naming the first of them.
         why: String,
     },
+    /// More shots fail the outlier test than the cap allows: so many bad shots mean that the
+    /// data or the model is wrong, not that a few shots are (see [`crate::OutlierOptions`]).
+    #[error(
+        "more than {cap} of the {shots} shots ({percent}%) fail the outlier test (statistic above {threshold}): the data or the model is wrong, not a few shots; the worst: {}",
+        describe_shots(worst),
+        percent = 100.0 * max_fraction
+    )]
+    TooManyOutliers {
+        /// Shots in the fit before any was left out.
+        shots: usize,
+        /// The most that may be left out: `max_fraction` of `shots`, rounded down.
+        cap: usize,
+        /// The cap as a fraction of the shots.
+        max_fraction: f64,
+        /// The threshold of the statistic.
+        threshold: f64,
+        /// The worst shots, worst first: those already left out and those still failing.
+        worst: Vec<FlaggedShot>,
+    },
     /// A model that cannot be evaluated at all at a stage (not at one row: an invalid
     /// geometry, a registration that fails).
     #[error("{stage}: {what} cannot be evaluated")]
@@ -364,6 +383,7 @@ impl IdentifyError {
             | Self::RowFailed { .. }
             | Self::TooFewRows { .. }
             | Self::TooFewPairsLeft { .. }
+            | Self::TooManyOutliers { .. }
             | Self::NotEvaluable { .. } => true,
             Self::Model { source, .. } | Self::Geometry(source) => source.is_numerical(),
             _ => false,
@@ -378,6 +398,39 @@ fn row_label(row: usize, id: &Option<String>) -> String {
         Some(id) => format!("measurement {row} (`{id}`)"),
         None => format!("measurement {row}"),
     }
+}
+
+/// A shot that fails the outlier test, as an error lists it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlaggedShot {
+    /// Row index of the measurement (0-based, as in the other messages).
+    pub row: usize,
+    /// Its id, if any.
+    pub id: Option<String>,
+    /// Its outlier statistic (robust standard deviations).
+    pub statistic: f64,
+    /// How far its measured point is from the model's (mm).
+    pub offset_mm: f64,
+}
+
+/// The first ten shots of a list, then a count of the others.
+fn describe_shots(shots: &[FlaggedShot]) -> String {
+    let mut words: Vec<String> = shots
+        .iter()
+        .take(10)
+        .map(|s| {
+            format!(
+                "{} off by {:.3} mm (statistic {:.1})",
+                row_label(s.row, &s.id),
+                s.offset_mm,
+                s.statistic
+            )
+        })
+        .collect();
+    if shots.len() > 10 {
+        words.push(format!("and {} more", shots.len() - 10));
+    }
+    words.join(", ")
 }
 
 /// The stage of an identification, for messages.

@@ -29,7 +29,9 @@
 //!   the campaign's distance statistics;
 //! - [`identify_positions`]: the measured positions with the tracker frame (eq. 22-25) as six
 //!   more unknowns; [`register_points`] is the closed-form Kabsch registration;
-//! - [`identify`]: any of the three, as [`IdentifyOptions::formulation`] says;
+//! - [`identify`]: any of the three, as [`IdentifyOptions::formulation`] says, with the
+//!   outlier test of every shot ([`OutlierOptions`], `pipeline/outliers.rs`): by default the
+//!   worst shot that fails it is left out and the formulation solved again, while one fails;
 //! - [`read_measurements`], [`read_tracker_export`], [`read_joint_log`], [`join_by_name`],
 //!   [`PairSelection`], [`read_pairs`]: the data, from many file dialects, with errors that name
 //!   the file, the line and the column, validated once into a [`Campaign`];
@@ -95,7 +97,7 @@ pub use analysis::{
     analyse_solution_normal, estimate_uncertainty,
 };
 pub use campaign::Campaign;
-pub use error::{IdentifyError, RegistrationFailure, RowFailure, Stage};
+pub use error::{FlaggedShot, IdentifyError, RegistrationFailure, RowFailure, Stage};
 pub use frame::{Registration, RigidTransform, register_points};
 pub use io::{
     AngleUnit, ColumnMap, CsvFormat, CsvTable, CsvValue, Delimiter, Joined, JointLogFormat,
@@ -106,10 +108,12 @@ pub use io::{
     read_tracker_export,
 };
 pub use pipeline::{
-    DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification, Identified,
-    IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage, PositionDetails,
-    PositionIdentification, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start, identify,
-    identify_distances, identify_ikm, identify_inverse, identify_positions,
+    DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, ExcludedRow,
+    Exclusion, Formulation, Identification, Identified, IdentifyOptions, IkmIdentification,
+    InverseIdentification, InverseStage, Outlier, OutlierAction, OutlierHandling, OutlierOptions,
+    PositionDetails, PositionIdentification, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES,
+    ShotTest, Start, identify, identify_distances, identify_ikm, identify_inverse,
+    identify_positions,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;

@@ -227,6 +227,12 @@ pub struct NoiseModel {
     /// Robot repeatability: uniform in [-a, a] on each base-frame coordinate of the reached
     /// point, with this half-width a (mm). 0 disables it.
     pub repeatability_mm: f64,
+    /// The fraction of the shots that carry a gross error (a bad shot), in [0, 1): that many
+    /// shots, rounded to the nearest whole number and drawn at random, are moved by
+    /// `outlier_mm` in a uniformly random direction. 0 disables it.
+    pub outlier_fraction: f64,
+    /// The size of a gross error (mm): uniform in [min, max].
+    pub outlier_mm: [f64; 2],
 }
 
 impl Default for NoiseModel {
@@ -235,6 +241,8 @@ impl Default for NoiseModel {
         Self {
             tracker_sigma_mm: PAPER_TRACKER_SIGMA_MM,
             repeatability_mm: 0.0,
+            outlier_fraction: 0.0,
+            outlier_mm: [1.5, 3.0],
         }
     }
 }
@@ -254,6 +262,7 @@ impl NoiseModel {
         Self {
             tracker_sigma_mm: PAPER_TRACKER_SIGMA_MM,
             repeatability_mm: PAPER_REPEATABILITY_MM,
+            ..Self::default()
         }
     }
 }
@@ -573,7 +582,23 @@ impl PoseSampling {
 impl NoiseModel {
     pub(crate) fn validate(&self) -> Result<(), SimError> {
         finite_at_least("noise.tracker_sigma_mm", self.tracker_sigma_mm, 0.0)?;
-        finite_at_least("noise.repeatability_mm", self.repeatability_mm, 0.0)
+        finite_at_least("noise.repeatability_mm", self.repeatability_mm, 0.0)?;
+        if !(0.0..1.0).contains(&self.outlier_fraction) {
+            return Err(SimError::InvalidSetting {
+                name: "noise.outlier_fraction",
+                value: self.outlier_fraction,
+                expected: "a fraction in [0, 1)",
+            });
+        }
+        let [lo, hi] = self.outlier_mm;
+        if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi) {
+            return Err(SimError::InvalidSetting {
+                name: "noise.outlier_mm",
+                value: hi - lo,
+                expected: "a finite range [min, max] with 0 <= min <= max (the value is max - min)",
+            });
+        }
+        Ok(())
     }
 }
 

@@ -48,6 +48,8 @@ pub enum Stream {
     ValidationRepeatability = 8,
     /// Tracker noise of the validation measurements.
     ValidationNoise = 9,
+    /// Which calibration shots carry a gross error, and the errors.
+    GrossErrors = 10,
 }
 
 /// The generator of `stream` for a run seed (see [`run_seed`]).
@@ -111,4 +113,37 @@ impl Tracker<'_> {
             seen[k] + self.noise.tracker_sigma_mm * n
         })
     }
+}
+
+/// Moves `round(fraction * len)` shots of `measured`, drawn at random, by a gross error of
+/// size uniform in `size_mm` in a uniformly random direction; returns their rows, ascending.
+pub(crate) fn add_gross_errors(
+    measured: &mut [[f64; 3]],
+    fraction: f64,
+    size_mm: [f64; 2],
+    rng: &mut ChaCha8Rng,
+) -> Vec<usize> {
+    let count = ((fraction * measured.len() as f64).round() as usize).min(measured.len());
+    let mut rows: Vec<usize> = (0..measured.len()).collect();
+    // A partial Fisher-Yates shuffle: the first `count` are a uniform sample.
+    for i in 0..count {
+        let j = rng.random_range(i..rows.len());
+        rows.swap(i, j);
+    }
+    let mut bad = rows[..count].to_vec();
+    bad.sort_unstable();
+    for &k in &bad {
+        let size = size_mm[0] + (size_mm[1] - size_mm[0]) * rng.random::<f64>();
+        let direction = loop {
+            let v: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(rng));
+            let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            if norm > 1e-9 {
+                break v.map(|c| c / norm);
+            }
+        };
+        for c in 0..3 {
+            measured[k][c] += size * direction[c];
+        }
+    }
+    bad
 }

@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::measure::{Stream, Tracker, random_tracker_frame, run_seed, stream_rng};
+use crate::measure::{
+    Stream, Tracker, add_gross_errors, random_tracker_frame, run_seed, stream_rng,
+};
 use crate::sampling::{SampledPose, sample_poses};
 use crate::stats::{ErrorQuantiles, MaxRms, PERCENTILE_DEFINITION, Quantiles, distance};
 use crate::{AccuracyCheck, PairMode, Scenario, SimError, SimulationConfig, TrueGeometry};
@@ -53,6 +55,9 @@ pub struct Campaign {
     pub joints: Vec<Joints>,
     /// B'0 as the tracker reports it, in its own frame.
     pub measured: Vec<[f64; 3]>,
+    /// The rows that carry a gross error ([`crate::NoiseModel::outlier_fraction`]),
+    /// ascending.
+    pub bad_shots: Vec<usize>,
     /// The pairs of measurements whose distances are compared.
     pub pairs: Vec<(usize, usize)>,
 }
@@ -87,10 +92,16 @@ pub fn simulate_campaign(
     };
     let mut repeatability = stream_rng(run_seed, Stream::CalibrationRepeatability);
     let mut noise = stream_rng(run_seed, Stream::CalibrationNoise);
-    let measured = poses
+    let mut measured: Vec<[f64; 3]> = poses
         .iter()
         .map(|p| tracker.measure(p.real.position(), &mut repeatability, &mut noise))
         .collect();
+    let bad_shots = add_gross_errors(
+        &mut measured,
+        scenario.noise.outlier_fraction,
+        scenario.noise.outlier_mm,
+        &mut stream_rng(run_seed, Stream::GrossErrors),
+    );
     let pairs = pair_list(plan.pairs, plan.points);
     Ok(Campaign {
         true_geometry: *truth,
@@ -98,6 +109,7 @@ pub fn simulate_campaign(
         joints: poses.iter().map(|p| p.joints).collect(),
         poses,
         measured,
+        bad_shots,
         pairs,
     })
 }
@@ -269,6 +281,12 @@ pub struct RunRecord {
     /// Accuracy-check poses the identified model could not compute (left out of
     /// `true_accuracy_after_mm`; see [`AccuracyResult::unpredicted_poses`]).
     pub unpredicted_poses: usize,
+    /// Shots given a gross error ([`crate::NoiseModel::outlier_fraction`]).
+    pub bad_shots: usize,
+    /// Of those, the ones the outlier test left out.
+    pub bad_shots_excluded: usize,
+    /// Shots without a gross error that the outlier test left out.
+    pub good_shots_excluded: usize,
 }
 
 /// Everything about one run.
@@ -319,6 +337,17 @@ pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, 
     let (truth, campaign, identification) = calibrate(scenario, &config.identify, seed, run)?;
     let parameter_errors = parameter_errors(&identification, &truth);
     let (max_linear_error_mm, max_angular_error_deg) = max_parameter_errors(&parameter_errors);
+    let excluded: Vec<usize> = identification
+        .outliers
+        .iter()
+        .filter(|o| o.action == par4_identify::OutlierAction::Excluded)
+        .map(|o| o.index)
+        .collect();
+    let bad_shots_excluded = excluded
+        .iter()
+        .filter(|k| campaign.bad_shots.binary_search(k).is_ok())
+        .count();
+    let good_shots_excluded = excluded.len() - bad_shots_excluded;
     let accuracy = accuracy_check(
         scenario,
         &config.accuracy,
@@ -345,6 +374,9 @@ pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, 
         true_accuracy_before_mm: MaxRms::of(&accuracy.before_mm),
         true_accuracy_after_mm: MaxRms::of(&accuracy.after_mm),
         unpredicted_poses: accuracy.unpredicted_poses.len(),
+        bad_shots: campaign.bad_shots.len(),
+        bad_shots_excluded,
+        good_shots_excluded,
     };
     Ok(RunDetail {
         record,
@@ -429,6 +461,14 @@ pub struct SimulationSummary {
     pub runs_with_unpredicted_poses: Vec<usize>,
     /// How the percentiles are computed.
     pub percentile_definition: &'static str,
+    /// Shots given a gross error, over the completed runs.
+    pub bad_shots: usize,
+    /// Of those, the ones the outlier test left out.
+    pub bad_shots_excluded: usize,
+    /// Shots without a gross error left out, over the completed runs.
+    pub good_shots_excluded: usize,
+    /// Completed runs in which some shot without a gross error was left out.
+    pub runs_with_good_shots_excluded: usize,
     /// Every completed run, for histograms.
     pub per_run: Vec<RunRecord>,
     /// Per-pair errors of the first completed run (Fig. 7 analog).
@@ -544,6 +584,10 @@ pub fn simulate(
             .map(|r| r.run)
             .collect(),
         percentile_definition: PERCENTILE_DEFINITION,
+        bad_shots: per_run.iter().map(|r| r.bad_shots).sum(),
+        bad_shots_excluded: per_run.iter().map(|r| r.bad_shots_excluded).sum(),
+        good_shots_excluded: per_run.iter().map(|r| r.good_shots_excluded).sum(),
+        runs_with_good_shots_excluded: per_run.iter().filter(|r| r.good_shots_excluded > 0).count(),
         per_run,
         first_run_pairs,
     })

@@ -20,6 +20,9 @@
 //! mode = "distances" | "positions" | "ikm"
 //! start = "inverse" | "nominal"            # mode "distances" only; default "inverse"
 //! allow_rank_deficient = false
+//! outliers = "exclude" | "report" | "keep" # default "exclude"
+//! outlier_threshold = 6.0                  # the statistic above which a shot fails
+//! outlier_max_fraction = 0.2               # more failing shots than this: exit 2
 //! output = "folder"                        # default: next to the job, named after it
 //! [solver]
 //! ftol = 1e-12, xtol = 1e-12, gtol = 0.0, max_iterations = 200
@@ -33,7 +36,10 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::measurements::{Measurements, RawMeasurements};
-use super::settings::{RawSolver, RawStart, SolverSettings, default_parameters, select_parameters};
+use super::settings::{
+    RawOutliers, RawSolver, RawStart, SolverSettings, default_parameters, outlier_options,
+    select_parameters,
+};
 use super::source::Located;
 
 #[derive(Deserialize)]
@@ -51,6 +57,9 @@ pub(super) struct RawIdentifyJob {
     start: Option<Spanned<RawStart>>,
     #[serde(default)]
     allow_rank_deficient: bool,
+    outliers: Option<RawOutliers>,
+    outlier_threshold: Option<Spanned<f64>>,
+    outlier_max_fraction: Option<Spanned<f64>>,
     #[serde(default)]
     solver: RawSolver,
     output: Option<Spanned<String>>,
@@ -83,6 +92,8 @@ pub struct IdentifyJob {
     pub start: identify::Start,
     /// Whether to go on with a rank-deficient selection instead of refusing it.
     pub allow_rank_deficient: bool,
+    /// The outlier test (`outliers`, `outlier_threshold`, `outlier_max_fraction`).
+    pub outliers: identify::OutlierOptions,
     /// Stopping rules of the least-squares solver (`[solver]`).
     pub solver: SolverSettings,
     /// The output folder (`output`, default: next to the job, named after its file stem).
@@ -167,6 +178,12 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
                 ));
             }
         };
+        let outliers = outlier_options(
+            raw.outliers,
+            raw.outlier_threshold.as_ref(),
+            raw.outlier_max_fraction.as_ref(),
+            source,
+        )?;
         Ok(Self {
             nominal_path,
             nominal,
@@ -176,6 +193,7 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             mode,
             start,
             allow_rank_deficient: raw.allow_rank_deficient,
+            outliers,
             solver,
             output,
         })
@@ -213,11 +231,22 @@ impl IdentifyJob {
             (ResidualMode::Distances, identify::Start::Nominal) => ", start nominal",
             _ => "",
         };
+        let outliers = match self.outliers.handling {
+            identify::OutlierHandling::Exclude => format!(
+                ", outliers excluded above {} (at most {} %)",
+                self.outliers.threshold,
+                100.0 * self.outliers.max_fraction
+            ),
+            identify::OutlierHandling::Report => {
+                format!(", outliers reported above {}", self.outliers.threshold)
+            }
+            identify::OutlierHandling::Keep => ", outliers kept untested".to_owned(),
+        };
         let s = &self.solver;
         tracing::info!("parameters: {}", self.parameter_names().join(", "));
         format!(
             "kind identify, nominal {}, measurements {}, {} parameters, mode {mode}, \
-             pairs {pairs}{start}{rank}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \
+             pairs {pairs}{start}{rank}{outliers}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \
              output {}",
             self.nominal_path.display(),
             self.measurements.describe(),
@@ -237,6 +266,33 @@ mod tests {
     use super::*;
 
     #[test]
+    fn outlier_settings_out_of_range_are_refused_at_their_line() {
+        let s = Scratch::new();
+        for (line, expected) in [
+            (
+                "outlier_threshold = 0.0",
+                "`outlier_threshold` must be a positive number",
+            ),
+            (
+                "outlier_threshold = -3.0",
+                "`outlier_threshold` must be a positive number",
+            ),
+            (
+                "outlier_max_fraction = 1.0",
+                "`outlier_max_fraction` must be in [0, 1)",
+            ),
+            (
+                "outlier_max_fraction = -0.1",
+                "`outlier_max_fraction` must be in [0, 1)",
+            ),
+            ("outliers = \"drop\"", "unknown variant `drop`"),
+        ] {
+            let e = s.error(&format!("{HEAD}measurements = \"points.csv\"\n{line}\n"));
+            assert!(e.contains(expected), "{line}: {e}");
+        }
+    }
+
+    #[test]
     fn defaults_follow_the_paper_and_paths_are_absolute() {
         let s = Scratch::new();
         let job = s.identify(&format!("{HEAD}measurements = \"points.csv\"\n"));
@@ -251,6 +307,8 @@ mod tests {
         assert_eq!(job.pairs, Pairs::Consecutive);
         assert_eq!(job.mode, ResidualMode::Distances);
         assert!(!job.allow_rank_deficient);
+        assert_eq!(job.outliers, identify::OutlierOptions::default());
+        assert_eq!(job.outliers.handling, identify::OutlierHandling::Exclude);
         assert_eq!(job.solver, SolverSettings::default());
         assert_eq!(job.parameters.len(), 22);
         let names = job.parameter_names();
@@ -276,6 +334,9 @@ mod tests {
              mode = \"positions\"\n\
              pairs = \"all\"\n\
              allow_rank_deficient = true\n\
+             outliers = \"report\"\n\
+             outlier_threshold = 7.5\n\
+             outlier_max_fraction = 0.1\n\
              output = \"out/run1\"\n\
              [measurements]\n\
              file = \"points.csv\"\n\
@@ -298,6 +359,14 @@ mod tests {
         assert_eq!(job.mode, ResidualMode::Positions);
         assert_eq!(job.pairs, Pairs::All);
         assert!(job.allow_rank_deficient);
+        assert_eq!(
+            job.outliers,
+            identify::OutlierOptions {
+                handling: identify::OutlierHandling::Report,
+                threshold: 7.5,
+                max_fraction: 0.1,
+            }
+        );
         assert_eq!(
             job.output,
             std::path::absolute(s.dir.path().join("out/run1")).unwrap()

@@ -18,6 +18,54 @@ pub(super) enum RawStart {
     Nominal,
 }
 
+/// `outliers = "exclude" | "report" | "keep"`.
+#[derive(Deserialize, Clone, Copy)]
+#[serde(rename_all = "lowercase")]
+pub(super) enum RawOutliers {
+    Exclude,
+    Report,
+    Keep,
+}
+
+/// The outlier test of `outliers`, `outlier_threshold` and `outlier_max_fraction` (each
+/// optional), a value out of range refused at its line.
+pub(super) fn outlier_options(
+    handling: Option<RawOutliers>,
+    threshold: Option<&Spanned<f64>>,
+    max_fraction: Option<&Spanned<f64>>,
+    source: &Source,
+) -> anyhow::Result<par4_identify::OutlierOptions> {
+    let mut outliers = par4_identify::OutlierOptions::default();
+    if let Some(handling) = handling {
+        outliers.handling = match handling {
+            RawOutliers::Exclude => par4_identify::OutlierHandling::Exclude,
+            RawOutliers::Report => par4_identify::OutlierHandling::Report,
+            RawOutliers::Keep => par4_identify::OutlierHandling::Keep,
+        };
+    }
+    if let Some(threshold) = threshold {
+        let value = *threshold.get_ref();
+        if !(value.is_finite() && value > 0.0) {
+            return Err(source.at(
+                threshold.span(),
+                format!("`outlier_threshold` must be a positive number, not {value}"),
+            ));
+        }
+        outliers.threshold = value;
+    }
+    if let Some(fraction) = max_fraction {
+        let value = *fraction.get_ref();
+        if !(0.0..1.0).contains(&value) {
+            return Err(source.at(
+                fraction.span(),
+                format!("`outlier_max_fraction` must be in [0, 1), not {value}"),
+            ));
+        }
+        outliers.max_fraction = value;
+    }
+    Ok(outliers)
+}
+
 /// `[solver]`: every key optional.
 #[derive(Deserialize, Default)]
 #[serde(deny_unknown_fields)]

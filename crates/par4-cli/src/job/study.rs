@@ -10,6 +10,7 @@
 //! parameters = ["arm0", ...]             # identified parameters, default the paper's 22
 //! mode = "distances" | "ikm"             # default "distances"
 //! start = "inverse" | "nominal"          # mode "distances" only; default "inverse"
+//! outliers = "exclude" | "report" | "keep", outlier_threshold = 6.0, outlier_max_fraction = 0.2
 //! output = "folder"
 //! [truth]                                # default: Table I's errors
 //! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3 }
@@ -18,7 +19,8 @@
 //! boundary_fraction = 0.2, joint_limit_deg = 45, max_parallel_condition = 50,
 //! min_serial_margin = 0.2
 //! [noise]
-//! tracker_sigma_mm = 0.00866, repeatability_mm = 0.0
+//! tracker_sigma_mm = 0.00866, repeatability_mm = 0.0,
+//! outlier_fraction = 0.0, outlier_mm = [1.5, 3.0]    # or one size: outlier_mm = 2.0
 //! [accuracy]                             # simulate only: the noise-free check
 //! points = 120, pairs = "all", poses = "uniform"
 //! [validation]                           # validate only
@@ -40,7 +42,9 @@ use par4_sim::{
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::settings::{RawSolver, RawStart, SolverSettings, select_parameters};
+use super::settings::{
+    RawOutliers, RawSolver, RawStart, SolverSettings, outlier_options, select_parameters,
+};
 use super::source::Located;
 
 #[derive(Deserialize)]
@@ -54,6 +58,9 @@ pub(super) struct RawStudyJob {
     parameters: Option<Spanned<Vec<Spanned<String>>>>,
     mode: Option<Spanned<RawStudyMode>>,
     start: Option<Spanned<RawStart>>,
+    outliers: Option<RawOutliers>,
+    outlier_threshold: Option<Spanned<f64>>,
+    outlier_max_fraction: Option<Spanned<f64>>,
     output: Option<Spanned<String>>,
     truth: Option<RawTruth>,
     plan: Option<RawPlan>,
@@ -123,6 +130,16 @@ struct RawPlan {
 struct RawNoise {
     tracker_sigma_mm: Option<f64>,
     repeatability_mm: Option<f64>,
+    outlier_fraction: Option<f64>,
+    outlier_mm: Option<RawOutlierSize>,
+}
+
+/// `outlier_mm = 2.0` (every gross error that size) or `[min, max]` (uniform between).
+#[derive(Deserialize, Clone, Copy)]
+#[serde(untagged)]
+enum RawOutlierSize {
+    One(f64),
+    Range([f64; 2]),
 }
 
 #[derive(Deserialize)]
@@ -236,9 +253,16 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
             None | Some(RawStudyMode::Distances) => Formulation::Distances,
             Some(RawStudyMode::Ikm) => Formulation::Ikm,
         };
+        let outliers = outlier_options(
+            raw.outliers,
+            raw.outlier_threshold.as_ref(),
+            raw.outlier_max_fraction.as_ref(),
+            source,
+        )?;
         let identify = IdentifyOptions {
             selection: selection.clone(),
             formulation,
+            outliers,
             solver: LmOptions {
                 ftol: solver.ftol,
                 xtol: solver.xtol,
@@ -322,6 +346,14 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
             }
             if let Some(a) = noise.repeatability_mm {
                 scenario.noise.repeatability_mm = a;
+            }
+            if let Some(f) = noise.outlier_fraction {
+                scenario.noise.outlier_fraction = f;
+            }
+            match noise.outlier_mm {
+                Some(RawOutlierSize::One(size)) => scenario.noise.outlier_mm = [size, size],
+                Some(RawOutlierSize::Range(range)) => scenario.noise.outlier_mm = range,
+                None => {}
             }
         }
         let output = match &raw.output {

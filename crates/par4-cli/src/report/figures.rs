@@ -302,3 +302,77 @@ pub fn correlation_heatmap(names: &[String], correlation: &[Vec<f64>]) -> String
     svg.push_str("</svg>\n");
     svg
 }
+
+/// The outlier statistic of every shot (log scale, row on the x axis) with the threshold as a
+/// red line: shots in the fit as blue dots, shots left out as red crosses.
+pub fn shot_statistics(
+    statistic: &[f64],
+    left_out: &[bool],
+    threshold: f64,
+    title: &str,
+) -> String {
+    or_message((|| {
+        let log = |v: f64| v.max(1e-6).log10();
+        let (lo, hi) = finite_range(
+            statistic
+                .iter()
+                .copied()
+                .filter(|v| v.is_finite())
+                .map(log)
+                .chain([log(threshold)]),
+        );
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let n = statistic.len().max(1) as f64;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.5..n + 0.5, lo.min(hi - 1.0)..hi)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("row")
+                .x_label_formatter(&index_label)
+                .y_desc("log10 statistic")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            let points = |out: bool| {
+                statistic
+                    .iter()
+                    .enumerate()
+                    .filter(move |&(k, v)| v.is_finite() && left_out.get(k) == Some(&out))
+                    .map(move |(k, &v)| ((k + 1) as f64, log(v)))
+            };
+            chart
+                .draw_series(points(false).map(|p| Circle::new(p, 3, BLUE.filled())))
+                .map_err(|e| e.to_string())?
+                .label("in the fit")
+                .legend(|(x, y)| Circle::new((x + 10, y), 3, BLUE.filled()));
+            chart
+                .draw_series(points(true).map(|p| Cross::new(p, 5, RED.stroke_width(2))))
+                .map_err(|e| e.to_string())?
+                .label("left out")
+                .legend(|(x, y)| Cross::new((x + 10, y), 5, RED.stroke_width(2)));
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.5, log(threshold)), (n + 0.5, log(threshold))],
+                    RED.stroke_width(1),
+                ))
+                .map_err(|e| e.to_string())?
+                .label(format!("threshold {threshold}"))
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    })())
+}

@@ -12,7 +12,9 @@ use par4_identify::{
 use crate::job::IdentifyJob;
 use crate::run::identify::estimates;
 
-pub use figures::{correlation_heatmap, distance_errors, histogram, html_escape, spectrum};
+pub use figures::{
+    correlation_heatmap, distance_errors, histogram, html_escape, shot_statistics, spectrum,
+};
 
 /// File name and SVG text of each figure of an identification report.
 pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
@@ -42,7 +44,7 @@ pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
         .take(n)
         .map(|row| row.iter().take(n).copied().collect())
         .collect();
-    vec![
+    let mut figures = vec![
         (
             "distance_errors.svg".to_owned(),
             distance_errors(
@@ -71,7 +73,76 @@ pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
             "correlation.svg".to_owned(),
             correlation_heatmap(&names, &correlation),
         ),
-    ]
+    ];
+    if let Some(test) = &result.shot_test {
+        let mut left_out = vec![false; test.statistic.len()];
+        for outlier in &result.outliers {
+            if outlier.action == par4_identify::OutlierAction::Excluded
+                && let Some(flag) = left_out.get_mut(outlier.index)
+            {
+                *flag = true;
+            }
+        }
+        figures.push((
+            "shot_statistics.svg".to_owned(),
+            shot_statistics(
+                &test.statistic,
+                &left_out,
+                test.threshold,
+                "Outlier statistic of every shot",
+            ),
+        ));
+    }
+    figures
+}
+
+/// The shots that failed the outlier test, as a table (an empty test says so).
+fn outlier_table(s: &mut String, result: &Identification) {
+    let Some(test) = &result.shot_test else {
+        let _ = writeln!(
+            s,
+            "No outlier test was run (`outliers = \"keep\"`, or too few shots to test)."
+        );
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "Each shot's statistic is the distance between its measured point and the identified \
+         model's point of its joints, after a robust registration, over the robust noise \
+         estimate {} mm per coordinate; a shot fails above {}.",
+        fmt_g(test.scale_mm),
+        test.threshold
+    );
+    if result.outliers.is_empty() {
+        let _ = writeln!(s, "\nNo shot failed.");
+    } else {
+        outlier_rows(s, result);
+    }
+    let _ = writeln!(
+        s,
+        "\n![Outlier statistic of every shot](shot_statistics.svg)"
+    );
+}
+
+fn outlier_rows(s: &mut String, result: &Identification) {
+    let _ = writeln!(
+        s,
+        "\n| row | id | statistic | offset (mm) | action |\n| --- | --- | --- | --- | --- |"
+    );
+    for o in &result.outliers {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.1} | {:.4} | {} |",
+            o.index + 1,
+            o.id.as_deref().unwrap_or(""),
+            o.statistic,
+            o.offset_mm,
+            match o.action {
+                par4_identify::OutlierAction::Excluded => "excluded with its pairs",
+                par4_identify::OutlierAction::Reported => "reported, kept in the fit",
+            }
+        );
+    }
 }
 
 /// Everything an identification report shows.
@@ -168,6 +239,10 @@ impl IdentifyReport<'_> {
             excluded_rows(&mut s, &r.excluded);
         }
         sections.push(("Data".to_owned(), s));
+
+        let mut s = String::new();
+        outlier_table(&mut s, r);
+        sections.push(("Bad shots".to_owned(), s));
 
         let mut s = String::new();
         let rep = &r.report;

@@ -72,6 +72,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             ResidualMode::Positions => identify::Formulation::Positions,
             ResidualMode::Ikm => identify::Formulation::Ikm,
         },
+        outliers: job.outliers,
         ..IdentifyOptions::default()
     };
     let campaign = identify::Campaign::from_measurements(&data)?;
@@ -115,6 +116,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             row.reason
         );
     }
+    warn_outliers(&result);
     spinner.set_message(format!(
         "writing the results into {}",
         out.final_path().display()
@@ -137,7 +139,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         "params.not-converged.toml"
     };
     out.write(params_name, params)?;
-    out.write("residuals.csv", residuals_csv(&result))?;
+    out.write("residuals.csv", residuals_csv(&result, &data, &pairs))?;
     let summary = summary_json(&result, &data, frame.as_ref(), inverse.as_ref(), job);
     out.write(
         "summary.json",
@@ -187,13 +189,64 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     })
 }
 
+/// Warnings listed one per line up to this many; the rest are counted.
+const MAX_WARNED_OUTLIERS: usize = 10;
+
+/// One warning line per shot that failed the outlier test (the first ten, then a count).
+fn warn_outliers(result: &Identification) {
+    for outlier in result.outliers.iter().take(MAX_WARNED_OUTLIERS) {
+        let what = match outlier.action {
+            identify::OutlierAction::Excluded => "left out of the fit with its pairs",
+            identify::OutlierAction::Reported => "kept in the fit (outliers = \"report\")",
+        };
+        tracing::warn!(
+            "row {}{}: bad shot, its measured point is {:.3} mm from the identified model's (statistic {:.1}, threshold {}); {what}",
+            outlier.index + 1,
+            outlier
+                .id
+                .as_ref()
+                .map_or(String::new(), |id| format!(" ({id})")),
+            outlier.offset_mm,
+            outlier.statistic,
+            result.shot_test.as_ref().map_or(f64::NAN, |t| t.threshold)
+        );
+    }
+    if result.outliers.len() > MAX_WARNED_OUTLIERS {
+        tracing::warn!(
+            "and {} more bad shots (summary.json lists them all)",
+            result.outliers.len() - MAX_WARNED_OUTLIERS
+        );
+    }
+}
+
+/// Per row, why it is not in the fit: a bad shot, or a row left out for a numerical reason.
+fn row_status(result: &Identification, rows: usize) -> Vec<Option<String>> {
+    let mut status = vec![None; rows];
+    for row in &result.excluded {
+        if let Some(slot) = status.get_mut(row.index) {
+            *slot = Some(format!("row {} not assembled", row.index + 1));
+        }
+    }
+    for outlier in &result.outliers {
+        if outlier.action == identify::OutlierAction::Excluded
+            && let Some(slot) = status.get_mut(outlier.index)
+        {
+            *slot = Some(format!("row {} excluded as a bad shot", outlier.index + 1));
+        }
+    }
+    status
+}
+
 /// Above this many pairs `residuals.csv` summarises per point: all pairs of 2000 points would
 /// make 2 million rows, a 220 MB file that takes longer to write than the identification.
 const MAX_RESIDUAL_ROWS: usize = 100_000;
 
-fn residuals_csv(result: &Identification) -> String {
+/// The residuals of every fitted pair, then the pairs left out with the row that left them
+/// out (`status`): a bad shot, or a row no geometry could assemble.
+fn residuals_csv(result: &Identification, data: &Data, pairs: &[(usize, usize)]) -> String {
+    let status = row_status(result, data.len());
     if result.pairs.len() > MAX_RESIDUAL_ROWS {
-        return point_residuals_csv(result);
+        return point_residuals_csv(result, &status);
     }
     let mut csv = CsvTable::new([
         "pair",
@@ -204,6 +257,7 @@ fn residuals_csv(result: &Identification) -> String {
         "model_after_mm",
         "error_before_mm",
         "error_after_mm",
+        "status",
     ]);
     for (k, &(a, b)) in result.pairs.iter().enumerate() {
         let (dr, before, after) = (
@@ -220,6 +274,32 @@ fn residuals_csv(result: &Identification) -> String {
             after.into(),
             (before - dr).into(),
             (after - dr).into(),
+            "fitted".into(),
+        ]);
+    }
+    let points = data.points();
+    for (k, &(a, b)) in pairs.iter().enumerate() {
+        let Some(why) = status
+            .get(a)
+            .and_then(Option::as_ref)
+            .or_else(|| status.get(b).and_then(Option::as_ref))
+        else {
+            continue;
+        };
+        let (pa, pb) = (points[a], points[b]);
+        let dr =
+            ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
+        let why = format!("left out: {why}");
+        csv.row([
+            k.into(),
+            a.into(),
+            b.into(),
+            dr.into(),
+            f64::NAN.into(),
+            f64::NAN.into(),
+            f64::NAN.into(),
+            f64::NAN.into(),
+            why.as_str().into(),
         ]);
     }
     csv.finish()
@@ -227,7 +307,7 @@ fn residuals_csv(result: &Identification) -> String {
 
 /// Per point, the distance errors of the pairs it takes part in: which points fit badly is
 /// what a reader of a per-pair file of a large campaign would look for.
-fn point_residuals_csv(result: &Identification) -> String {
+fn point_residuals_csv(result: &Identification, status: &[Option<String>]) -> String {
     let points = result.poses.len();
     let mut count = vec![0usize; points];
     let mut before = vec![0.0_f64; points];
@@ -252,6 +332,7 @@ fn point_residuals_csv(result: &Identification) -> String {
         "rms_error_before_mm",
         "rms_error_after_mm",
         "max_abs_error_after_mm",
+        "status",
     ]);
     for i in 0..points {
         let c = count[i].max(1) as f64;
@@ -261,6 +342,7 @@ fn point_residuals_csv(result: &Identification) -> String {
             (before[i] / c).sqrt().into(),
             (after[i] / c).sqrt().into(),
             worst[i].into(),
+            status[i].as_deref().unwrap_or("fitted").into(),
         ]);
     }
     csv.finish()
@@ -353,6 +435,26 @@ fn summary_json(
         "restart": result.restart.as_ref().map(|r| json!({
             "reason": r.reason, "kept": r.kept_restart, "first_sum_of_squares_mm2": finite_or_null(r.first_sum_of_squares),
         })),
+        "outliers": result.outliers.iter().map(|o| json!({
+            "row": o.index + 1,
+            "id": o.id,
+            "statistic": finite_or_null(o.statistic),
+            "offset_mm": finite_or_null(o.offset_mm),
+            "action": match o.action {
+                identify::OutlierAction::Excluded => "excluded",
+                identify::OutlierAction::Reported => "reported",
+            },
+        })).collect::<Vec<_>>(),
+        "outlier_test": json!({
+            "handling": match job.outliers.handling {
+                identify::OutlierHandling::Exclude => "exclude",
+                identify::OutlierHandling::Report => "report",
+                identify::OutlierHandling::Keep => "keep",
+            },
+            "threshold": job.outliers.threshold,
+            "max_fraction": job.outliers.max_fraction,
+            "scale_mm": result.shot_test.as_ref().map(|t| finite_or_null(t.scale_mm)),
+        }),
         "repeated_targets": data.repeated_targets(),
         "max_shot_spread_mm": data.max_spread_mm(),
     });

@@ -9,5 +9,6 @@ mod interrupt;
 mod jobs;
 mod kinematics;
 mod numerical;
+mod outliers;
 mod progress;
 mod studies;

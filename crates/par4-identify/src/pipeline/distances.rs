@@ -72,6 +72,21 @@ pub fn identify_distances(
     assembled(nominal, campaign, pairs, options, poses)
 }
 
+/// The distance solve alone from `start`, whose poses of the campaign's rows are `poses`,
+/// judged against the state `before`: the re-solve of the outlier test after it leaves a
+/// shot out (no first stage, no second route: the start is the previous solution).
+pub(crate) fn resolve_distances(
+    start: &Geometry,
+    poses: Vec<Pose>,
+    before: &Before,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<Identification, IdentifyError> {
+    Engine::new(start, campaign, poses, pairs, options)
+        .solve(start, before, campaign, pairs, options)
+}
+
 /// The distance problem, dense or streamed: the one place where the two are told apart.
 enum Engine<'a> {
     Dense {

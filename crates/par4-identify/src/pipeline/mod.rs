@@ -17,16 +17,21 @@
 mod distances;
 mod inverse;
 mod options;
+mod outliers;
 mod positions;
 mod result;
 
 pub use distances::identify_distances;
 pub use inverse::{identify_ikm, identify_inverse};
-pub use options::{DistanceSolver, Formulation, IdentifyOptions, STREAMED_JACOBIAN_ENTRIES, Start};
+pub use options::{
+    DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, Formulation,
+    IdentifyOptions, OutlierHandling, OutlierOptions, STREAMED_JACOBIAN_ENTRIES, Start,
+};
 pub use positions::identify_positions;
 pub use result::{
     ExcludedRow, Exclusion, Identification, Identified, IkmIdentification, InverseIdentification,
-    InverseStage, PositionDetails, PositionIdentification, ResidualStats, Restart,
+    InverseStage, Outlier, OutlierAction, PositionDetails, PositionIdentification, ResidualStats,
+    Restart, ShotTest,
 };
 
 use par4_model::{Geometry, Pose};
@@ -34,9 +39,22 @@ use result::Before;
 
 use crate::{Campaign, IdentifyError};
 
-/// Identifies the selected parameters with the formulation of `options`: the one entry point
-/// of the command line and of the simulation studies.
+/// Identifies the selected parameters with the formulation of `options`, then tests every
+/// shot for a gross error and, by default, leaves the worst failing shot out and solves again
+/// while one fails ([`IdentifyOptions::outliers`]): the one entry point of the command line
+/// and of the simulation studies.
 pub fn identify(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<Identified, IdentifyError> {
+    let first = identify_formulation(nominal, campaign, pairs, options)?;
+    outliers::test_shots(nominal, campaign, pairs, options, first)
+}
+
+/// The formulation of `options`, without the outlier test.
+fn identify_formulation(
     nominal: &Geometry,
     campaign: &Campaign,
     pairs: &[(usize, usize)],

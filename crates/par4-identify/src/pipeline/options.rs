@@ -22,6 +22,9 @@ pub struct IdentifyOptions {
     /// Dense Jacobian or streamed normal equations for the distance problem (default
     /// [`DistanceSolver::Auto`]).
     pub distance_solver: DistanceSolver,
+    /// What [`crate::identify`] does with shots that fit far worse than the others (default:
+    /// leave the worst out and solve again, while one fails; see [`OutlierOptions`]).
+    pub outliers: OutlierOptions,
 }
 
 impl Default for IdentifyOptions {
@@ -35,6 +38,7 @@ impl Default for IdentifyOptions {
             formulation: Formulation::default(),
             start: Start::default(),
             distance_solver: DistanceSolver::Auto,
+            outliers: OutlierOptions::default(),
         }
     }
 }
@@ -91,6 +95,56 @@ impl DistanceSolver {
             Self::Auto => pairs.saturating_mul(parameters) > STREAMED_JACOBIAN_ENTRIES,
             Self::Dense => false,
             Self::Streamed => true,
+        }
+    }
+}
+
+/// What happens to shots that fail the outlier test (see `docs/robustness.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OutlierHandling {
+    /// Leave the worst failing shot out, with its pairs, and solve again from the previous
+    /// solution, while some shot fails (the default).
+    #[default]
+    Exclude,
+    /// Test every shot and list those that fail, but keep them in the fit.
+    Report,
+    /// No test: every shot is fitted, as in the paper.
+    Keep,
+}
+
+/// The outlier test of [`crate::identify`]: each shot's statistic is the distance between its
+/// measured point and the identified model's point of its joints, after a robust rigid
+/// registration of the two point sets, divided by a robust estimate of the per-coordinate
+/// noise (the median squared distance over the chi-square(3) median). On clean data with
+/// Gaussian noise its square is about chi-square with 3 degrees of freedom.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutlierOptions {
+    /// Exclude, report or keep.
+    pub handling: OutlierHandling,
+    /// A shot fails when its statistic is above this (default
+    /// [`DEFAULT_OUTLIER_THRESHOLD`]).
+    pub threshold: f64,
+    /// When more than this fraction of the shots would have to be left out, the
+    /// identification stops with [`crate::IdentifyError::TooManyOutliers`] (default
+    /// [`DEFAULT_MAX_OUTLIER_FRACTION`]).
+    pub max_fraction: f64,
+}
+
+/// The default threshold of the outlier statistic (robust standard deviations of the 3-D
+/// offset). For Gaussian noise alone, P(chi-square(3) > 6^2) = 7.5e-8 per shot; the
+/// residual errors of an identified geometry make the tails of real statistics heavier, and
+/// the false-alarm rates measured on simulated clean campaigns are in `docs/robustness.md`.
+pub const DEFAULT_OUTLIER_THRESHOLD: f64 = 6.0;
+
+/// The default cap on the shots left out: 20 %.
+pub const DEFAULT_MAX_OUTLIER_FRACTION: f64 = 0.2;
+
+impl Default for OutlierOptions {
+    fn default() -> Self {
+        Self {
+            handling: OutlierHandling::default(),
+            threshold: DEFAULT_OUTLIER_THRESHOLD,
+            max_fraction: DEFAULT_MAX_OUTLIER_FRACTION,
         }
     }
 }

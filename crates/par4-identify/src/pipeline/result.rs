@@ -156,8 +156,56 @@ pub struct Identification {
     /// that started the solve), with the reason: they are in no pair, and their `poses` are
     /// NaN. Empty when every row was used.
     pub excluded: Vec<ExcludedRow>,
-    /// Pairs left out because they touch an excluded row (`pairs` holds the others).
+    /// Pairs left out because they touch an excluded row or a shot left out by the outlier
+    /// test (`pairs` holds the others).
     pub dropped_pairs: usize,
+    /// Shots that failed the outlier test, in the order they were found: left out of the fit
+    /// (with their pairs; their `poses` are NaN) or only reported. Empty when none failed or
+    /// the test was not run ([`crate::OutlierHandling::Keep`]).
+    pub outliers: Vec<Outlier>,
+    /// The outlier test at the result, when it was run.
+    pub shot_test: Option<ShotTest>,
+}
+
+/// What was done with a shot that failed the outlier test.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutlierAction {
+    /// Left out of the fit, with its pairs.
+    Excluded,
+    /// Kept in the fit and listed ([`crate::OutlierHandling::Report`]).
+    Reported,
+}
+
+/// A shot that failed the outlier test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outlier {
+    /// Row index in the campaign.
+    pub index: usize,
+    /// Its identifier, if the data has one.
+    pub id: Option<String>,
+    /// Its statistic at the result (robust standard deviations; see
+    /// [`crate::OutlierOptions`]).
+    pub statistic: f64,
+    /// How far its measured point is from the identified model's point of its joints, after
+    /// registration (mm).
+    pub offset_mm: f64,
+    /// Left out or only reported.
+    pub action: OutlierAction,
+}
+
+/// The outlier test at an identification's result: every shot's statistic, the scale and the
+/// threshold they were judged by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShotTest {
+    /// Per campaign row, its statistic (NaN for a row without a model point). Shots left out
+    /// are evaluated too, against the registration and scale of the shots in the fit.
+    pub statistic: Vec<f64>,
+    /// Per campaign row, its offset (mm; NaN likewise).
+    pub offset_mm: Vec<f64>,
+    /// The robust per-coordinate noise estimate the offsets were divided by (mm).
+    pub scale_mm: f64,
+    /// The threshold.
+    pub threshold: f64,
 }
 
 /// The solved part of an [`Identification`]: the geometry and what was found at it.
@@ -206,6 +254,8 @@ impl Identification {
             inverse_stage: None,
             excluded: Vec::new(),
             dropped_pairs: 0,
+            outliers: Vec::new(),
+            shot_test: None,
         }
     }
 

@@ -9,6 +9,8 @@
 //! - `solver`: the Levenberg-Marquardt core on the Moré-Garbow-Hillstrom problems;
 //! - `measurements`, `fuzz_readers`: the readers on the import fixtures, bad inputs and fuzz;
 //! - `module_graph`: no import circle between the crate's files or top-level modules;
+//! - `outliers`: the outlier test of `identify`: bad shots left out in every formulation,
+//!   masking, swamping, the cap, and the result of `keep` when no shot is left out;
 //! - `common`: the campaign simulator the tests share; `mutate`: the input mutations of the
 //!   fuzz tests, included from par4-model's tests by path.
 //!
@@ -25,6 +27,7 @@ mod measurements;
 mod module_graph;
 #[path = "../../../par4-model/tests/mutate/mod.rs"]
 mod mutate;
+mod outliers;
 mod registration;
 mod solver;
 mod streamed;

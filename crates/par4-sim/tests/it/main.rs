@@ -6,5 +6,6 @@
 
 mod determinism;
 mod measures;
+mod outliers;
 mod sampling;
 mod studies;

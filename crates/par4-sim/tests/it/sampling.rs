@@ -164,6 +164,7 @@ fn repeatability_stays_in_its_cube_and_fills_it() {
         NoiseModel {
             tracker_sigma_mm: 0.0,
             repeatability_mm: a,
+            ..NoiseModel::default()
         },
         200,
         4,
@@ -188,6 +189,7 @@ fn tracker_noise_has_the_asked_standard_deviation() {
         NoiseModel {
             tracker_sigma_mm: sigma,
             repeatability_mm: 0.0,
+            ..NoiseModel::default()
         },
         400,
         6,

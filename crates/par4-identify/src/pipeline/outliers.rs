@@ -1,0 +1,720 @@
+//! Bad shots: the per-shot outlier test, and the loop that leaves the worst failing shot out
+//! and solves again from the previous solution while some shot fails, for every formulation
+//! (see `docs/robustness.md`).
+//!
+//! The unit is the measured shot: one bad point spoils every pair it is in, and with the
+//! paper's consecutive pairs (2k, 2k+1) a distance cannot tell which of its two shots is bad.
+//! Each shot is therefore judged on its own: its measured point against the identified
+//! model's point of its joints, the two point sets brought together by a rigid registration
+//! that leaves out the shots far from the bulk (so that bad shots do not drag the frame
+//! towards them and make good shots look bad). The offset is divided by a robust estimate of
+//! the per-coordinate noise, from the median squared offset, and by the leverage of the shot:
+//! the offset a shot may show from the uncertainty of the identified geometry alone,
+//! S_k C S_k^T with S_k = dp/dK at its pose and C the covariance of the estimates. With
+//! consecutive pairs the distances leave the geometry uncertain in directions that move some
+//! poses (near the edges of the workspace) by ten to thirty times the noise, and without
+//! this term sound shots there fail the test. The covariance is that of the fit scaled to the
+//! robust noise estimate (a fit with bad shots in it has a sum of squares that would inflate
+//! it and hide them). On clean data with Gaussian noise the square of the statistic is then
+//! about chi-square with 3 degrees of freedom, or smaller (the registration absorbs part of
+//! the offset).
+//!
+//! Only the worst failing shot is left out at a time: a bad shot bends the geometry, which
+//! can push good shots over the threshold (swamping) until it is gone, and the solve
+//! without it may bring out another that it hid (masking).
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, Vector3};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, Pose};
+
+use super::distances::resolve_distances;
+use super::inverse::identify_ikm;
+use super::options::{Formulation, IdentifyOptions, OutlierHandling};
+use super::positions::identify_positions;
+use super::result::{
+    Before, ExcludedRow, Exclusion, Identified, NAN_POSE, Outlier, OutlierAction, PositionDetails,
+    ResidualStats, ShotTest,
+};
+use crate::campaign::{SubCampaign, point_distance};
+use crate::error::FlaggedShot;
+use crate::{Campaign, IdentifyError, RigidTransform, Stage, register_points};
+
+/// The median of chi-square with 3 degrees of freedom: the median squared offset of clean
+/// shots is this many times the per-coordinate noise variance.
+const CHI_SQUARE_3_MEDIAN: f64 = 2.365_973_884_375_338;
+
+/// Shots whose offset is above this many robust standard deviations do not take part in the
+/// registration that the offsets are measured after (P(chi-square(3) > 16) = 1.1e-3 on clean
+/// shots, which lose nothing by it: the registration of the others is as good).
+const REGISTRATION_CUTOFF: f64 = 4.0;
+
+/// Rounds of the registration without the far shots; each round can only move the frame
+/// closer to the bulk, and two already settle the 40 % of bad shots of the cap test.
+const REGISTRATION_ROUNDS: usize = 4;
+
+/// The noise estimate never falls below this (mm): on noise-free data the offsets are
+/// rounding, and a statistic of rounding divided by rounding would fail shots at random.
+const SCALE_FLOOR_MM: f64 = 1e-4;
+
+/// Fewer shots than this are not tested: the median of a handful is no noise estimate.
+const MIN_TESTED_SHOTS: usize = 8;
+
+/// The statistic and offset of every row, and the scale they are judged by.
+struct Evidence {
+    statistic: Vec<f64>,
+    offset_mm: Vec<f64>,
+    scale_mm: f64,
+}
+
+/// What the leverage term of the statistic needs: the identified model, the joints, the
+/// selected columns of the extended vector, the covariance of their estimates per unit
+/// residual variance ((J^T J)^-1, row-major) and the variance of a residual per unit
+/// variance of a tracker coordinate (2 for a distance, which has two endpoints; 1 otherwise).
+pub(crate) struct Leverage<'a> {
+    model: Kinematics,
+    joints: &'a [Joints],
+    columns: Vec<usize>,
+    covariance: Vec<f64>,
+    residual_variance: f64,
+}
+
+impl<'a> Leverage<'a> {
+    /// The leverage of `result`'s estimates, or None when their covariance is not known (a
+    /// rank-deficient selection, a fit without residual degrees of freedom).
+    fn of(result: &Identified, joints: &'a [Joints], formulation: Formulation) -> Option<Self> {
+        let id = &result.identification;
+        let sigma = id.uncertainty.sigma.filter(|s| s.is_finite() && *s > 0.0)?;
+        let columns: Vec<usize> = id.selection.indices().to_vec();
+        let n = columns.len();
+        let std = id.uncertainty.std.get(..n)?;
+        if std.iter().any(|s| !s.is_finite()) || id.uncertainty.correlation.len() < n {
+            return None;
+        }
+        let mut covariance = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                let rho = *id.uncertainty.correlation[i].get(j)?;
+                covariance[i * n + j] = std[i] * std[j] * rho / (sigma * sigma);
+            }
+        }
+        Some(Self {
+            model: id.geometry.kinematics(),
+            joints,
+            columns,
+            covariance,
+            residual_variance: match formulation {
+                Formulation::Distances => 2.0,
+                Formulation::Positions | Formulation::Ikm => 1.0,
+            },
+        })
+    }
+
+    /// S (J^T J)^-1 S^T residual_variance at the pose of row k, in the robot frame (per unit noise
+    /// variance); zero where the sensitivity cannot be evaluated.
+    fn spread(&self, k: usize, pose: &Pose) -> Matrix3<f64> {
+        let mut sensitivity = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
+        if self
+            .model
+            .pose_sensitivity_extended_into(pose, &self.joints[k], &mut sensitivity)
+            .is_err()
+        {
+            return Matrix3::zeros();
+        }
+        let n = self.columns.len();
+        let mut out = Matrix3::zeros();
+        for a in 0..3 {
+            for b in a..3 {
+                let mut sum = 0.0;
+                for i in 0..n {
+                    let si = sensitivity[a][self.columns[i]];
+                    let row = &self.covariance[i * n..(i + 1) * n];
+                    let ci: f64 = (0..n)
+                        .map(|j| row[j] * sensitivity[b][self.columns[j]])
+                        .sum();
+                    sum += si * ci;
+                }
+                out[(a, b)] = sum;
+                out[(b, a)] = sum;
+            }
+        }
+        out * self.residual_variance
+    }
+}
+
+/// The outlier statistic of every row with a finite pose: registration and scale come from
+/// the rows with `in_fit` set, the offsets of the others are measured against them. None when
+/// too few rows are in the fit or they cannot be registered (collinear points).
+fn evidence(
+    points: &[[f64; 3]],
+    poses: &[Pose],
+    in_fit: &[bool],
+    leverage: Option<&Leverage<'_>>,
+) -> Option<Evidence> {
+    let fit: Vec<usize> = (0..poses.len())
+        .filter(|&k| in_fit[k] && poses[k].x.is_finite())
+        .collect();
+    if fit.len() < MIN_TESTED_SHOTS {
+        return None;
+    }
+    let offset = |transform: &RigidTransform, k: usize| {
+        point_distance(transform.apply(poses[k].position()), points[k])
+    };
+    let mut inliers = fit.clone();
+    let mut round = 0;
+    let (transform, scale_mm) = loop {
+        let from: Vec<[f64; 3]> = inliers.iter().map(|&k| poses[k].position()).collect();
+        let to: Vec<[f64; 3]> = inliers.iter().map(|&k| points[k]).collect();
+        let transform = register_points(&from, &to).ok()?.transform;
+        let offsets: Vec<f64> = fit.iter().map(|&k| offset(&transform, k)).collect();
+        let scale = robust_scale(&offsets);
+        let next: Vec<usize> = fit
+            .iter()
+            .zip(&offsets)
+            .filter(|&(_, &d)| d <= REGISTRATION_CUTOFF * scale)
+            .map(|(&k, _)| k)
+            .collect();
+        round += 1;
+        if round == REGISTRATION_ROUNDS || next == inliers || 2 * next.len() < fit.len() {
+            break (transform, scale);
+        }
+        inliers = next;
+    };
+    let offset_mm: Vec<f64> = (0..poses.len())
+        .map(|k| {
+            if poses[k].x.is_finite() {
+                offset(&transform, k)
+            } else {
+                f64::NAN
+            }
+        })
+        .collect();
+    // Each offset against I + c S C S^T in the robot frame (mm, per unit noise variance): the
+    // part the uncertainty of the geometry explains is discounted, at the poses where it is
+    // large. The geometry error a bad shot causes lies in those same poorly determined
+    // directions, so this also discounts what it does to the good shots.
+    let normalised: Vec<f64> = (0..poses.len())
+        .map(|k| {
+            let Some(leverage) = leverage.filter(|_| offset_mm[k].is_finite()) else {
+                return offset_mm[k];
+            };
+            let seen = transform.apply(poses[k].position());
+            let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
+            let e_robot = transform.rotation.transpose() * e;
+            let v = Matrix3::identity() + leverage.spread(k, &poses[k]);
+            match v.cholesky() {
+                Some(factor) => e_robot.dot(&factor.solve(&e_robot)).sqrt(),
+                None => offset_mm[k],
+            }
+        })
+        .collect();
+    let in_scale: Vec<f64> = fit.iter().map(|&k| normalised[k]).collect();
+    let scale_mm = if leverage.is_some() {
+        robust_scale(&in_scale)
+    } else {
+        scale_mm
+    };
+    let statistic = normalised.iter().map(|d| d / scale_mm).collect();
+    Some(Evidence {
+        statistic,
+        offset_mm,
+        scale_mm,
+    })
+}
+
+/// The per-coordinate noise of 3-D offsets, from their median square (robust to up to half
+/// of them being gross), at least [`SCALE_FLOOR_MM`].
+fn robust_scale(offsets: &[f64]) -> f64 {
+    let mut squares: Vec<f64> = offsets.iter().map(|d| d * d).collect();
+    let middle = squares.len() / 2;
+    let (_, median, _) = squares.select_nth_unstable_by(middle, f64::total_cmp);
+    (*median / CHI_SQUARE_3_MEDIAN).sqrt().max(SCALE_FLOOR_MM)
+}
+
+/// Rows that the result does not fit whatever the test says: left out for a numerical
+/// reason (no geometry could assemble them, the inverse formulation could not reach them) or
+/// as misfits by the inverse formulation itself, which are bad shots the test would have found.
+fn not_fitted(result: &Identified, rows: usize) -> Vec<bool> {
+    let mut out = vec![false; rows];
+    for row in left_out_by_formulation(result) {
+        if let Some(flag) = out.get_mut(row.index) {
+            *flag = true;
+        }
+    }
+    out
+}
+
+/// The rows the formulation itself left out, for any reason.
+fn left_out_by_formulation(result: &Identified) -> impl Iterator<Item = &ExcludedRow> {
+    let inverse_excluded = result.inverse.iter().flat_map(|inverse| &inverse.excluded);
+    result
+        .identification
+        .excluded
+        .iter()
+        .chain(inverse_excluded)
+}
+
+/// The outlier test of `options.outliers` on the result `first` of the formulation: with
+/// [`OutlierHandling::Exclude`] the worst failing shot is left out and the formulation solved
+/// again from the previous solution, while a shot fails; with [`OutlierHandling::Report`] the
+/// failing shots are only listed. The result is `first` itself, with the test recorded, when
+/// no shot is left out.
+pub(crate) fn test_shots(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    first: Identified,
+) -> Result<Identified, IdentifyError> {
+    let test = options.outliers;
+    if test.handling == OutlierHandling::Keep {
+        return Ok(first);
+    }
+    let rows = campaign.len();
+    let numerical = not_fitted(&first, rows);
+    let fitted = |result: &Identified, left_out: &[bool]| -> Vec<bool> {
+        (0..rows)
+            .map(|k| !left_out[k] && !numerical[k] && result.identification.poses[k].x.is_finite())
+            .collect()
+    };
+    let mut left_out = vec![false; rows];
+    let initial = fitted(&first, &left_out);
+    let shots = initial.iter().filter(|&&f| f).count();
+    let cap = (test.max_fraction * shots as f64).floor() as usize;
+    // The distances at the nominal of every pair the first result evaluated, by pair: the
+    // state before of every re-solve.
+    let before_by_pair: HashMap<(usize, usize), f64> = first
+        .identification
+        .pairs
+        .iter()
+        .copied()
+        .zip(first.identification.model_distances_before.iter().copied())
+        .collect();
+    let mut found: Vec<(usize, f64, f64)> = Vec::new();
+    let mut last_poses = first.identification.poses.clone();
+    let mut resolved: Option<Identified> = None;
+    loop {
+        let current = resolved.as_ref().unwrap_or(&first);
+        let in_fit = fitted(current, &left_out);
+        let leverage = Leverage::of(current, campaign.joints(), options.formulation);
+        let Some(ev) = evidence(
+            campaign.points(),
+            &current.identification.poses,
+            &in_fit,
+            leverage.as_ref(),
+        ) else {
+            break;
+        };
+        let Some(worst) = (0..rows)
+            .filter(|&k| in_fit[k] && ev.statistic[k] > test.threshold)
+            .max_by(|&a, &b| ev.statistic[a].total_cmp(&ev.statistic[b]))
+        else {
+            break;
+        };
+        if test.handling == OutlierHandling::Report
+            || !current.identification.report.termination.converged()
+        {
+            break;
+        }
+        if found.len() >= cap {
+            return Err(too_many(campaign, &found, &ev, &in_fit, shots, cap, test));
+        }
+        left_out[worst] = true;
+        found.push((worst, ev.statistic[worst], ev.offset_mm[worst]));
+        let next = resolve(
+            nominal,
+            campaign,
+            pairs,
+            options,
+            current,
+            &first,
+            &left_out,
+            &before_by_pair,
+        )?;
+        for (k, pose) in next.identification.poses.iter().enumerate() {
+            if pose.x.is_finite() {
+                last_poses[k] = *pose;
+            }
+        }
+        resolved = Some(next);
+    }
+    let mut current = resolved.unwrap_or(first);
+    record(
+        campaign,
+        &mut current,
+        &found,
+        &left_out,
+        &last_poses,
+        options,
+    );
+    Ok(current)
+}
+
+/// The error of a test that would leave out more than `cap` shots, listing the worst: those
+/// left out so far and those failing now, worst first by the statistic they failed with.
+fn too_many(
+    campaign: &Campaign,
+    found: &[(usize, f64, f64)],
+    ev: &Evidence,
+    in_fit: &[bool],
+    shots: usize,
+    cap: usize,
+    test: super::options::OutlierOptions,
+) -> IdentifyError {
+    let mut worst: Vec<FlaggedShot> = found
+        .iter()
+        .map(|&(row, statistic, offset_mm)| FlaggedShot {
+            row,
+            id: campaign.id(row),
+            statistic,
+            offset_mm,
+        })
+        .chain(
+            (0..campaign.len())
+                .filter(|&k| in_fit[k] && ev.statistic[k] > test.threshold)
+                .map(|k| FlaggedShot {
+                    row: k,
+                    id: campaign.id(k),
+                    statistic: ev.statistic[k],
+                    offset_mm: ev.offset_mm[k],
+                }),
+        )
+        .collect();
+    worst.sort_by(|a, b| b.statistic.total_cmp(&a.statistic));
+    IdentifyError::TooManyOutliers {
+        shots,
+        cap,
+        max_fraction: test.max_fraction,
+        threshold: test.threshold,
+        worst,
+    }
+}
+
+/// The test at the final result: every row's statistic (the shots left out measured by the
+/// FKM of their joints under the final geometry, from their last pose, against the
+/// registration of the shots in the fit), the shots left out, and those failing but kept.
+fn record(
+    campaign: &Campaign,
+    result: &mut Identified,
+    found: &[(usize, f64, f64)],
+    left_out: &[bool],
+    last_poses: &[Pose],
+    options: &IdentifyOptions,
+) {
+    let test = options.outliers;
+    let rows = campaign.len();
+    let numerical = not_fitted(result, rows);
+    // The inverse formulation's misfits are bad shots it left out itself.
+    let mut found = found.to_vec();
+    for row in left_out_by_formulation(result) {
+        if row.kind == Exclusion::Misfit && !found.iter().any(|&(k, _, _)| k == row.index) {
+            found.push((row.index, f64::NAN, f64::NAN));
+        }
+    }
+    let mut poses = result.identification.poses.clone();
+    let model = result.identification.geometry.kinematics();
+    for &(k, _, _) in &found {
+        if last_poses[k].x.is_finite() {
+            poses[k] = model
+                .fkm(&campaign.joints()[k], &last_poses[k])
+                .unwrap_or(NAN_POSE);
+        }
+    }
+    let in_fit: Vec<bool> = (0..rows)
+        .map(|k| !left_out[k] && !numerical[k] && result.identification.poses[k].x.is_finite())
+        .collect();
+    let leverage = Leverage::of(result, campaign.joints(), options.formulation);
+    let Some(ev) = evidence(campaign.points(), &poses, &in_fit, leverage.as_ref()) else {
+        return;
+    };
+    let found = &found;
+    let identification = &mut result.identification;
+    identification.outliers = found
+        .iter()
+        .map(|&(k, statistic, offset_mm)| {
+            // A shot the final geometry cannot assemble keeps the figures it failed with.
+            let (statistic, offset_mm) = if ev.statistic[k].is_finite() {
+                (ev.statistic[k], ev.offset_mm[k])
+            } else {
+                (statistic, offset_mm)
+            };
+            Outlier {
+                index: k,
+                id: campaign.id(k),
+                statistic,
+                offset_mm,
+                action: OutlierAction::Excluded,
+            }
+        })
+        .collect();
+    let mut reported: Vec<usize> = (0..rows)
+        .filter(|&k| in_fit[k] && ev.statistic[k] > test.threshold)
+        .collect();
+    reported.sort_by(|&a, &b| ev.statistic[b].total_cmp(&ev.statistic[a]));
+    identification
+        .outliers
+        .extend(reported.into_iter().map(|k| Outlier {
+            index: k,
+            id: campaign.id(k),
+            statistic: ev.statistic[k],
+            offset_mm: ev.offset_mm[k],
+            action: OutlierAction::Reported,
+        }));
+    identification.shot_test = Some(ShotTest {
+        statistic: ev.statistic,
+        offset_mm: ev.offset_mm,
+        scale_mm: ev.scale_mm,
+        threshold: test.threshold,
+    });
+}
+
+/// The formulation solved again over the rows of `current` not left out, from its geometry,
+/// and the result in the campaign's row numbers, judged against the nominal like `first`.
+#[allow(clippy::too_many_arguments)]
+fn resolve(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    current: &Identified,
+    first: &Identified,
+    left_out: &[bool],
+    before_by_pair: &HashMap<(usize, usize), f64>,
+) -> Result<Identified, IdentifyError> {
+    let poses = &current.identification.poses;
+    let kept: Vec<usize> = (0..campaign.len())
+        .filter(|&k| !left_out[k] && poses[k].x.is_finite())
+        .collect();
+    let sub = SubCampaign::of(campaign, &kept, pairs);
+    let n = options.selection.len();
+    let start = &current.identification.geometry;
+    let before_of = |sub_pairs: &[(usize, usize)]| -> Vec<f64> {
+        sub_pairs
+            .iter()
+            .map(|&(a, b)| {
+                before_by_pair
+                    .get(&(kept[a], kept[b]))
+                    .copied()
+                    .unwrap_or(f64::NAN)
+            })
+            .collect()
+    };
+    let solved = match options.formulation {
+        Formulation::Distances => {
+            if sub.pairs.len() < n {
+                return Err(IdentifyError::TooFewPairsLeft {
+                    stage: Stage::Distances,
+                    left: sub.pairs.len(),
+                    pairs: pairs.len(),
+                    parameters: n,
+                    why: format!(
+                        "{} shots were left out by the outlier test",
+                        left_out.iter().filter(|&&l| l).count()
+                    ),
+                });
+            }
+            let before = Before {
+                nominal: *nominal,
+                model_distances: before_of(&sub.pairs),
+                identifiability: first.identification.identifiability_before.clone(),
+            };
+            let start_poses = kept.iter().map(|&k| poses[k]).collect();
+            Identified {
+                identification: resolve_distances(
+                    start,
+                    start_poses,
+                    &before,
+                    &sub.campaign,
+                    &sub.pairs,
+                    options,
+                )?,
+                positions: None,
+                inverse: None,
+            }
+        }
+        Formulation::Positions => {
+            let found = identify_positions(start, &sub.campaign, &sub.pairs, options)?;
+            Identified {
+                identification: found.identification,
+                positions: Some(PositionDetails {
+                    frame: found.frame,
+                    positions_before: first
+                        .positions
+                        .as_ref()
+                        .map_or(found.positions_before, |p| p.positions_before),
+                    positions_after: found.positions_after,
+                }),
+                inverse: None,
+            }
+        }
+        Formulation::Ikm => {
+            let found = identify_ikm(start, &sub.campaign, &sub.pairs, options)?;
+            Identified {
+                identification: found.identification,
+                positions: None,
+                inverse: Some(found.inverse),
+            }
+        }
+    };
+    Ok(lift(
+        solved,
+        &kept,
+        campaign.len(),
+        pairs.len(),
+        nominal,
+        first,
+        before_by_pair,
+    ))
+}
+
+/// A result over the rows `kept` of the campaign, in the campaign's row numbers, with the
+/// state before of the nominal and what `first` recorded of the pipeline (its first stage,
+/// its restart, the rows it could not assemble).
+fn lift(
+    mut solved: Identified,
+    kept: &[usize],
+    rows: usize,
+    given_pairs: usize,
+    nominal: &Geometry,
+    first: &Identified,
+    before_by_pair: &HashMap<(usize, usize), f64>,
+) -> Identified {
+    let id = &mut solved.identification;
+    let mut poses = vec![NAN_POSE; rows];
+    for (j, &k) in kept.iter().enumerate() {
+        poses[k] = id.poses[j];
+    }
+    id.poses = poses;
+    for pair in &mut id.pairs {
+        *pair = (kept[pair.0], kept[pair.1]);
+    }
+    id.nominal = *nominal;
+    id.model_distances_before = id
+        .pairs
+        .iter()
+        .map(|pair| before_by_pair.get(pair).copied().unwrap_or(f64::NAN))
+        .collect();
+    id.before = ResidualStats::of_differences(&id.model_distances_before, &id.measured_distances);
+    id.identifiability_before = first.identification.identifiability_before.clone();
+    for row in &mut id.excluded {
+        row.index = kept[row.index];
+    }
+    for row in &first.identification.excluded {
+        if !id.excluded.iter().any(|e| e.index == row.index) {
+            id.excluded.push(row.clone());
+        }
+    }
+    id.excluded.sort_by_key(|row| row.index);
+    id.dropped_pairs = given_pairs - id.pairs.len();
+    id.inverse_stage = first.identification.inverse_stage.clone();
+    id.restart = first.identification.restart.clone();
+    if let Some(inverse) = &mut solved.inverse {
+        for k in &mut inverse.used_rows {
+            *k = kept[*k];
+        }
+        for row in &mut inverse.excluded {
+            row.index = kept[row.index];
+        }
+        inverse.nominal = *nominal;
+    }
+    solved
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(p: [f64; 3]) -> Pose {
+        Pose::new(p[0], p[1], p[2], 0.0)
+    }
+
+    /// Points on a 5 x 5 x 4 grid, moved by a rigid transform, with a small deterministic
+    /// pattern of offsets as noise.
+    fn grid() -> (Vec<Pose>, Vec<[f64; 3]>, RigidTransform) {
+        let frame = RigidTransform::from_euler_zyx(0.3, -0.2, 1.1, [1000.0, -200.0, 50.0]);
+        let mut poses = Vec::new();
+        let mut points = Vec::new();
+        for i in 0..5 {
+            for j in 0..5 {
+                for l in 0..4 {
+                    let p = [
+                        100.0 * i as f64 - 200.0,
+                        90.0 * j as f64,
+                        -400.0 - 60.0 * l as f64,
+                    ];
+                    let k = points.len() as f64;
+                    let noise = [
+                        0.01 * (1.7 * k).sin(),
+                        0.01 * (2.3 * k).cos(),
+                        0.01 * (0.7 * k + 0.4).sin(),
+                    ];
+                    let seen = frame.apply(p);
+                    poses.push(pose(p));
+                    points.push(std::array::from_fn(|c| seen[c] + noise[c]));
+                }
+            }
+        }
+        (poses, points, frame)
+    }
+
+    #[test]
+    fn a_gross_shot_stands_out_and_does_not_drag_the_others() {
+        let (poses, mut points, _) = grid();
+        points[17][1] += 2.0;
+        points[42][0] -= 1.5;
+        let in_fit = vec![true; poses.len()];
+        let ev = evidence(&points, &poses, &in_fit, None).expect("enough shots");
+        // The noise pattern has an rms of about 0.01 mm per coordinate.
+        assert!(
+            (0.004..0.015).contains(&ev.scale_mm),
+            "scale {} mm",
+            ev.scale_mm
+        );
+        assert!(
+            (ev.offset_mm[17] - 2.0).abs() < 0.05,
+            "{}",
+            ev.offset_mm[17]
+        );
+        assert!(
+            (ev.offset_mm[42] - 1.5).abs() < 0.05,
+            "{}",
+            ev.offset_mm[42]
+        );
+        let worst_good = (0..poses.len())
+            .filter(|&k| k != 17 && k != 42)
+            .map(|k| ev.statistic[k])
+            .fold(0.0_f64, f64::max);
+        // The registration without the two gross shots leaves the others at noise level.
+        assert!(worst_good < 4.0, "a good shot at {worst_good}");
+        assert!(ev.statistic[17] > 100.0 && ev.statistic[42] > 100.0);
+    }
+
+    #[test]
+    fn rows_out_of_the_fit_are_measured_against_the_others() {
+        let (poses, mut points, _) = grid();
+        points[5][2] += 3.0;
+        let mut in_fit = vec![true; poses.len()];
+        in_fit[5] = false;
+        in_fit[6] = false;
+        let ev = evidence(&points, &poses, &in_fit, None).expect("enough shots");
+        assert!((ev.offset_mm[5] - 3.0).abs() < 0.05);
+        assert!(ev.statistic[6] < 4.0);
+    }
+
+    #[test]
+    fn noise_free_shots_are_judged_against_the_floor() {
+        let (poses, _, frame) = grid();
+        let points: Vec<[f64; 3]> = poses.iter().map(|p| frame.apply(p.position())).collect();
+        let ev = evidence(&points, &poses, &vec![true; poses.len()], None).expect("enough shots");
+        assert_eq!(ev.scale_mm, SCALE_FLOOR_MM);
+        assert!(ev.statistic.iter().all(|&t| t < 1e-3), "{:?}", ev.statistic);
+    }
+
+    #[test]
+    fn too_few_shots_are_not_tested() {
+        let (poses, points, _) = grid();
+        let mut in_fit = vec![false; poses.len()];
+        in_fit[..MIN_TESTED_SHOTS - 1].fill(true);
+        assert!(evidence(&points, &poses, &in_fit, None).is_none());
+    }
+}
