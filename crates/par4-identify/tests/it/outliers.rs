@@ -166,7 +166,7 @@ fn every_formulation_leaves_out_the_bad_shots() {
     spoil(&mut points, &bad, &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let listed: Vec<(usize, usize)> = (0..80).map(|k| (k, (k + 13) % 80)).collect();
-    let cases: [(&str, Vec<(usize, usize)>, IdentifyOptions); 5] = [
+    let cases = [
         (
             "distances, consecutive pairs",
             PairSelection::Consecutive.pairs(80).unwrap(),
