@@ -26,7 +26,7 @@
 use std::collections::HashMap;
 
 use nalgebra::{Matrix3, Vector3};
-use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, Pose};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
 
 use super::distances::resolve_distances;
 use super::inverse::identify_ikm;
@@ -114,11 +114,23 @@ impl<'a> Leverage<'a> {
     /// variance); zero where the sensitivity cannot be evaluated.
     fn spread(&self, k: usize, pose: &Pose) -> Matrix3<f64> {
         let mut sensitivity = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
-        if self
-            .model
-            .pose_sensitivity_extended_into(pose, &self.joints[k], &mut sensitivity)
-            .is_err()
-        {
+        let evaluated = if self.columns.iter().all(|&c| c < PARAMETER_COUNT) {
+            // The 29 columns of K are cheaper than the extended 33 (no tilt derivatives).
+            let mut plain = [[0.0; PARAMETER_COUNT]; 4];
+            let ok = self
+                .model
+                .pose_sensitivity_into(pose, &self.joints[k], &mut plain)
+                .is_ok();
+            for (row, from) in sensitivity.iter_mut().zip(&plain) {
+                row[..PARAMETER_COUNT].copy_from_slice(from);
+            }
+            ok
+        } else {
+            self.model
+                .pose_sensitivity_extended_into(pose, &self.joints[k], &mut sensitivity)
+                .is_ok()
+        };
+        if !evaluated {
             return Matrix3::zeros();
         }
         let n = self.columns.len();
@@ -283,13 +295,10 @@ pub(crate) fn test_shots(
     let cap = (test.max_fraction * shots as f64).floor() as usize;
     // The distances at the nominal of every pair the first result evaluated, by pair: the
     // state before of every re-solve.
-    let before_by_pair: HashMap<(usize, usize), f64> = first
-        .identification
-        .pairs
-        .iter()
-        .copied()
-        .zip(first.identification.model_distances_before.iter().copied())
-        .collect();
+    // (Built at the first exclusion: a campaign without bad shots does not pay for it.)
+    let mut before_by_pair: Option<HashMap<(usize, usize), f64>> = None;
+    // The test of a result that nothing was left out of, which `record` then reuses.
+    let mut settled: Option<Evidence> = None;
     let mut found: Vec<(usize, f64, f64)> = Vec::new();
     let mut last_poses = first.identification.poses.clone();
     let mut resolved: Option<Identified> = None;
@@ -309,11 +318,13 @@ pub(crate) fn test_shots(
             .filter(|&k| in_fit[k] && ev.statistic[k] > test.threshold)
             .max_by(|&a, &b| ev.statistic[a].total_cmp(&ev.statistic[b]))
         else {
+            settled = found.is_empty().then_some(ev);
             break;
         };
         if test.handling == OutlierHandling::Report
             || !current.identification.report.termination.converged()
         {
+            settled = found.is_empty().then_some(ev);
             break;
         }
         if found.len() >= cap {
@@ -321,6 +332,15 @@ pub(crate) fn test_shots(
         }
         left_out[worst] = true;
         found.push((worst, ev.statistic[worst], ev.offset_mm[worst]));
+        let before_by_pair = before_by_pair.get_or_insert_with(|| {
+            first
+                .identification
+                .pairs
+                .iter()
+                .copied()
+                .zip(first.identification.model_distances_before.iter().copied())
+                .collect()
+        });
         let next = resolve(
             nominal,
             campaign,
@@ -329,7 +349,7 @@ pub(crate) fn test_shots(
             current,
             &first,
             &left_out,
-            &before_by_pair,
+            before_by_pair,
         )?;
         for (k, pose) in next.identification.poses.iter().enumerate() {
             if pose.x.is_finite() {
@@ -346,6 +366,7 @@ pub(crate) fn test_shots(
         &left_out,
         &last_poses,
         options,
+        settled,
     );
     Ok(current)
 }
@@ -400,6 +421,7 @@ fn record(
     left_out: &[bool],
     last_poses: &[Pose],
     options: &IdentifyOptions,
+    settled: Option<Evidence>,
 ) {
     let test = options.outliers;
     let rows = campaign.len();
@@ -423,9 +445,15 @@ fn record(
     let in_fit: Vec<bool> = (0..rows)
         .map(|k| !left_out[k] && !numerical[k] && result.identification.poses[k].x.is_finite())
         .collect();
-    let leverage = Leverage::of(result, campaign.joints(), options.formulation);
-    let Some(ev) = evidence(campaign.points(), &poses, &in_fit, leverage.as_ref()) else {
-        return;
+    let ev = match settled {
+        Some(ev) => ev,
+        None => {
+            let leverage = Leverage::of(result, campaign.joints(), options.formulation);
+            let Some(ev) = evidence(campaign.points(), &poses, &in_fit, leverage.as_ref()) else {
+                return;
+            };
+            ev
+        }
     };
     let found = &found;
     let identification = &mut result.identification;
