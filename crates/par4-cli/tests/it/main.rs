@@ -9,6 +9,7 @@ mod interrupt;
 mod jobs;
 mod kinematics;
 mod numerical;
+mod outliers;
 mod plan;
 mod progress;
 mod studies;

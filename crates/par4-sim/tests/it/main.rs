@@ -6,6 +6,7 @@
 
 mod determinism;
 mod measures;
+mod outliers;
 mod plan;
 mod sampling;
 mod studies;
