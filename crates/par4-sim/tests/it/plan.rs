@@ -109,3 +109,53 @@ fn a_hundred_and_twenty_planned_poses_with_matched_pairs_beat_random_consecutive
     assert!(plan_mm <= 0.45 * random_mm, "{plan_mm} vs {random_mm}");
     assert!(plan_deg <= 0.45 * random_deg, "{plan_deg} vs {random_deg}");
 }
+
+/// With `existing`, the plan adds N new poses to a measured campaign: none of them is one of
+/// its rows, every parameter's predicted standard deviation falls below that of the existing
+/// rows alone, and the addition beats random additions of the same N.
+#[test]
+fn a_plan_completes_an_existing_campaign() {
+    let base = PlanConfig {
+        points: 30,
+        candidates: 1500,
+        random_designs: 5,
+        ..PlanConfig::default()
+    };
+    let existing = random_reachable_joints(&base, 99).unwrap();
+    let config = PlanConfig {
+        existing: existing.clone(),
+        ..base.clone()
+    };
+    let planned = plan(&config).unwrap();
+    assert_eq!(planned.joints.len(), 30);
+    assert!(planned.joints.iter().all(|q| !existing.contains(q)));
+    let model = config.nominal.kinematics();
+    let poses: Vec<_> = existing
+        .iter()
+        .map(|q| model.fkm_cold(q).unwrap())
+        .collect();
+    let pairs: Vec<(usize, usize)> = (0..30)
+        .flat_map(|a| (a + 1..30).map(move |b| (a, b)))
+        .collect();
+    let alone = par4_identify::predict_distance_uncertainty(
+        &config.nominal,
+        &config.selection,
+        &existing,
+        &poses,
+        &pairs,
+        config.tracker_sigma_mm,
+    )
+    .unwrap();
+    for (with, without) in planned.predicted_std.iter().zip(&alone.std) {
+        assert!(with < without, "{with} >= {without}");
+    }
+    println!(
+        "efficiency of the addition against random additions {:.3}",
+        planned.efficiency_vs_random
+    );
+    assert!(
+        planned.efficiency_vs_random > 1.2,
+        "{}",
+        planned.efficiency_vs_random
+    );
+}
