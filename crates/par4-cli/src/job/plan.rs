@@ -18,7 +18,7 @@
 //! joint_limit_deg = 45, max_parallel_condition = 50, min_serial_margin = 0.2,
 //! x_mm = [-450, 450], y_mm = [-500, 400], z_mm = [-700, 0], theta_deg = [-45, 45]
 //! [prior]
-//! length_mm = 3.0, angle_deg = 0.3, h_mm = 1.5, samples = 8
+//! length_mm = 3.0, angle_deg = 0.3, h_mm = 1.5, samples = 16
 //! ```
 
 use std::path::PathBuf;
