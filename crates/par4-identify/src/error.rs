@@ -405,7 +405,7 @@ pub(crate) fn row_label(row: usize, id: &Option<String>) -> String {
 /// A shot that fails the outlier test, as an error lists it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlaggedShot {
-    /// Row index of the measurement (0-based, as in the other messages).
+    /// Row index of the measurement (0-based; messages name it `row index + 1`).
     pub row: usize,
     /// Its id, if any.
     pub id: Option<String>,

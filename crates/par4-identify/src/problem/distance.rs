@@ -250,3 +250,93 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         Ok(())
     }
 }
+
+/// The point-noise coupling of this problem, proven here rather than in `point_noise` so that
+/// the test does not make the two files import each other.
+#[cfg(test)]
+mod point_noise_tests {
+    use par4_model::{Geometry, Pose};
+    use proptest::prelude::*;
+
+    use super::DistanceProblem;
+    use crate::problem::measured_distances;
+    use crate::solver::LeastSquaresProblem;
+    use crate::{Campaign, ParameterSelection};
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(12))]
+
+        /// The coupling J^T G G^T J assembled point by point equals the product of the dense
+        /// Jacobian with G, the derivative of the measured distances with respect to the
+        /// measured points taken by central finite differences; and tr(G G^T) agrees.
+        #[test]
+        fn distance_coupling_matches_finite_differences(
+            offsets in proptest::collection::vec(
+                (-120.0..120.0f64, -120.0..120.0f64, -60.0..60.0f64, -20.0..20.0f64,
+                 -0.05..0.05f64, -0.05..0.05f64, -0.05..0.05f64),
+                8,
+            ),
+            all in any::<bool>(),
+        ) {
+            let geometry = Geometry::par4_nominal();
+            let model = geometry.kinematics();
+            let poses: Vec<Pose> = offsets
+                .iter()
+                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
+                .collect();
+            let joints: Vec<_> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+            // Measured points off the model's, so that measured and model directions differ.
+            let points: Vec<[f64; 3]> = poses
+                .iter()
+                .zip(&offsets)
+                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
+                .collect();
+            let campaign = Campaign::new(joints, points.clone()).unwrap();
+            let pairs: Vec<(usize, usize)> = if all {
+                (0..8).flat_map(|a| (a + 1..8).map(move |b| (a, b))).collect()
+            } else {
+                (0..4).map(|k| (2 * k, 2 * k + 1)).collect()
+            };
+            let selection = ParameterSelection::paper_default();
+            let n = selection.len();
+            let mut problem = DistanceProblem::new(&geometry, &selection, &campaign, poses, &pairs);
+            let x = selection.extract(&geometry);
+            let mut residuals = vec![0.0; pairs.len()];
+            let mut jacobian = faer::Mat::<f64>::zeros(pairs.len(), n);
+            problem.residuals(&x, &mut residuals).unwrap();
+            problem.jacobian(&x, jacobian.as_mut()).unwrap();
+            let noise = problem.point_noise();
+            // G by central differences, (pairs) x (3 points).
+            let step = 1e-6;
+            let mut g = vec![vec![0.0; 3 * points.len()]; pairs.len()];
+            for i in 0..points.len() {
+                for c in 0..3 {
+                    let (mut plus, mut minus) = (points.clone(), points.clone());
+                    plus[i][c] += step;
+                    minus[i][c] -= step;
+                    let (dp, dm) = (measured_distances(&plus, &pairs), measured_distances(&minus, &pairs));
+                    for k in 0..pairs.len() {
+                        g[k][3 * i + c] = (dp[k] - dm[k]) / (2.0 * step);
+                    }
+                }
+            }
+            let trace: f64 = g.iter().flatten().map(|v| v * v).sum();
+            prop_assert!((trace - noise.trace).abs() <= 1e-6 * noise.trace, "{trace} vs {}", noise.trace);
+            // C = G^T J, coupling = C^T C.
+            let c: Vec<Vec<f64>> = (0..3 * points.len())
+                .map(|r| (0..n).map(|j| (0..pairs.len()).map(|k| g[k][r] * jacobian[(k, j)]).sum()).collect())
+                .collect();
+            let scale = noise.coupling.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for i in 0..n {
+                for j in 0..n {
+                    let expected: f64 = c.iter().map(|row| row[i] * row[j]).sum();
+                    let got = noise.coupling[i * n + j];
+                    prop_assert!(
+                        (expected - got).abs() <= 1e-6 * scale,
+                        "({i}, {j}): {got} vs {expected} (finite differences)"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -394,7 +394,7 @@ fn too_many_bad_shots_are_a_numerical_failure_naming_the_worst() {
         "{message}"
     );
     assert!(
-        message.contains(&format!("measurement {}", worst[0].row)),
+        message.contains(&format!("row {}", worst[0].row + 1)),
         "{message}"
     );
     // The worst listed are bad shots.
