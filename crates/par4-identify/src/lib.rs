@@ -30,6 +30,9 @@
 //! - [`identify_positions`]: the measured positions with the tracker frame (eq. 22-25) as six
 //!   more unknowns; [`register_points`] is the closed-form Kabsch registration;
 //! - [`identify`]: any of the three, as [`IdentifyOptions::formulation`] says;
+//! - [`select_model`]: the paper's parameters against the extended model (the tilts of the
+//!   motor axes, [`ParameterSelection::extended_default`]), by k-fold cross-validation over
+//!   shots, an F-test of the residual reduction and, when given, a validation campaign;
 //! - [`read_measurements`], [`read_tracker_export`], [`read_joint_log`], [`join_by_name`],
 //!   [`PairSelection`], [`read_pairs`]: the data, from many file dialects, with errors that name
 //!   the file, the line and the column, validated once into a [`Campaign`];
@@ -92,7 +95,7 @@ mod solver;
 pub use analysis::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
     analyse_identifiability, analyse_identifiability_normal, analyse_solution,
-    analyse_solution_normal, estimate_uncertainty,
+    analyse_solution_normal, estimate_uncertainty, f_distribution_upper_tail,
 };
 pub use campaign::Campaign;
 pub use error::{IdentifyError, RegistrationFailure, RowFailure, Stage};
@@ -106,16 +109,18 @@ pub use io::{
     read_tracker_export,
 };
 pub use pipeline::{
-    DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification, Identified,
-    IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage, PositionDetails,
-    PositionIdentification, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start, identify,
-    identify_distances, identify_ikm, identify_inverse, identify_positions,
+    CandidateEvaluation, CrossValidation, DistanceSolver, ExcludedRow, Exclusion, Formulation,
+    Identification, Identified, IdentifyOptions, IkmIdentification, InverseIdentification,
+    InverseStage, ModelChoice, ModelKind, ModelSelection, ModelSelectionOptions, PositionDetails,
+    PositionIdentification, Prediction, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start,
+    cross_validate, f_test, fold_of, identify, identify_distances, identify_ikm, identify_inverse,
+    identify_positions, point_noise_std, predict_distances, select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;
 pub use problem::position::FRAME_PARAMETER_NAMES;
 pub use problem::{cold_poses, measured_distances};
-pub use selection::ParameterSelection;
+pub use selection::{ParameterSelection, TIED_TILT_NAMES};
 pub use solver::{
     BlockResult, BlockSparseProblem, EvaluationFailed, FactorizationCounts, LeastSquaresProblem,
     LmOptions, LmReport, LmResult, LmWorkspace, NormalEquationsProblem, NormalEquationsResult,

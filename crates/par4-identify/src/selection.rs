@@ -1,13 +1,40 @@
 use par4_model::{
-    Geometry, PARAMETER_COUNT, PARAMETER_NAMES, ParameterKind, parameter_index, parameter_kind,
+    EXTENDED_PARAMETER_COUNT, EXTENDED_PARAMETER_NAMES, Geometry, PARAMETER_COUNT, PARAMETER_NAMES,
+    ParameterKind, extended_parameter_index, parameter_kind, tilt_index,
 };
 
 use crate::IdentifyError;
 
-/// The parameters to identify: a named subset of the 29 of K, in vector order.
+/// The parameters to identify: a named subset of the extended vector of par4-model (the 29 of
+/// K, then the tilts `tilt0..tilt3` of the motor axes), in vector order.
+///
+/// Besides single entries, a column can be a *tied pair of tilts*: `tilt02` sets
+/// beta_0 = beta_2 to one value and `tilt13` sets beta_1 = beta_3. These are the tilts with no
+/// rigid part (see `docs/model.md`, "What the data can see of the tilts"): the combination of
+/// the extended model, [`Self::extended_default`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ParameterSelection {
+    columns: Vec<SelectedColumn>,
+    /// `columns[c].index`, kept as a slice for [`Self::indices`].
     indices: Vec<usize>,
+}
+
+/// One unknown: the entry `index` of the extended vector, and `tied` set to the same value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SelectedColumn {
+    index: usize,
+    tied: Option<usize>,
+}
+
+/// The tied tilt pairs: name, the chain that leads, the opposite chain that follows it.
+pub const TIED_TILT_NAMES: [&str; 2] = ["tilt02", "tilt13"];
+
+fn tied_tilt(name: &str) -> Option<SelectedColumn> {
+    let chain = TIED_TILT_NAMES.iter().position(|n| *n == name)?;
+    Some(SelectedColumn {
+        index: tilt_index(chain),
+        tied: Some(tilt_index(chain + 2)),
+    })
 }
 
 impl Default for ParameterSelection {
@@ -21,80 +48,164 @@ impl ParameterSelection {
     /// (hypothesis iii, orthogonal motor axes).
     pub fn paper_default() -> Self {
         let excluded = ["xp0", "yp0", "zp0", "alpha0", "alpha1", "alpha2", "alpha3"];
-        Self {
-            indices: (0..PARAMETER_COUNT)
+        Self::of_indices(
+            (0..PARAMETER_COUNT)
                 .filter(|&i| !excluded.contains(&PARAMETER_NAMES[i]))
                 .collect(),
-        }
+        )
     }
 
-    /// All 29 parameters (rank deficient for distance data: see [`crate::Identifiability`]).
+    /// The extended model: the paper's 22 and the two tilt pairs without rigid part,
+    /// `tilt02` (beta_0 = beta_2) and `tilt13` (beta_1 = beta_3): 24 unknowns.
+    pub fn extended_default() -> Self {
+        let mut columns = Self::paper_default().columns;
+        columns.extend(TIED_TILT_NAMES.iter().filter_map(|n| tied_tilt(n)));
+        Self::of_columns(columns)
+    }
+
+    /// All 29 parameters of K (rank deficient for distance data: see
+    /// [`crate::Identifiability`]).
     pub fn all() -> Self {
+        Self::of_indices((0..PARAMETER_COUNT).collect())
+    }
+
+    fn of_indices(indices: Vec<usize>) -> Self {
+        Self::of_columns(
+            indices
+                .into_iter()
+                .map(|index| SelectedColumn { index, tied: None })
+                .collect(),
+        )
+    }
+
+    fn of_columns(columns: Vec<SelectedColumn>) -> Self {
         Self {
-            indices: (0..PARAMETER_COUNT).collect(),
+            indices: columns.iter().map(|c| c.index).collect(),
+            columns,
         }
     }
 
-    /// A selection from names such as `["arm0", "forearm0", "h"]`; sorted into vector order.
+    /// A selection from names such as `["arm0", "forearm0", "h", "tilt02"]`: any name of the
+    /// extended vector, or a tied tilt pair of [`TIED_TILT_NAMES`]; sorted into vector order.
+    /// A tilt named both alone and in a pair is refused as a duplicate.
     pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, IdentifyError> {
-        let mut indices = Vec::with_capacity(names.len());
+        let mut columns: Vec<SelectedColumn> = Vec::with_capacity(names.len());
         for name in names {
             let name = name.as_ref();
-            let index = parameter_index(name).ok_or_else(|| IdentifyError::UnknownParameter {
-                name: name.to_owned(),
-            })?;
-            if indices.contains(&index) {
+            let column = match extended_parameter_index(name) {
+                Some(index) => SelectedColumn { index, tied: None },
+                None => tied_tilt(name).ok_or_else(|| IdentifyError::UnknownParameter {
+                    name: name.to_owned(),
+                })?,
+            };
+            let entries = |c: &SelectedColumn| [Some(c.index), c.tied];
+            let overlaps = columns.iter().any(|c| {
+                entries(c)
+                    .iter()
+                    .flatten()
+                    .any(|i| entries(&column).contains(&Some(*i)))
+            });
+            if overlaps {
                 return Err(IdentifyError::DuplicateParameter {
                     name: name.to_owned(),
                 });
             }
-            indices.push(index);
+            columns.push(column);
         }
-        if indices.is_empty() {
+        if columns.is_empty() {
             return Err(IdentifyError::EmptySelection);
         }
-        indices.sort_unstable();
-        Ok(Self { indices })
+        columns.sort_unstable_by_key(|c| c.index);
+        Ok(Self::of_columns(columns))
     }
 
-    /// Indices into the 29-vector, increasing.
+    /// Per column, the index into the extended vector that it sets (for a tied pair, the
+    /// leading tilt's; [`Self::tied_index`] gives the other), increasing.
     pub fn indices(&self) -> &[usize] {
         &self.indices
     }
 
+    /// The second extended index that column `column` sets, for a tied pair of tilts.
+    pub fn tied_index(&self, column: usize) -> Option<usize> {
+        self.columns[column].tied
+    }
+
+    /// Whether some column is a tilt, so that the Jacobians need the derivatives with respect
+    /// to the tilts (the 33 columns of the extended vector rather than K's 29).
+    pub fn is_extended(&self) -> bool {
+        self.columns.iter().any(|c| c.index >= PARAMETER_COUNT)
+    }
+
     /// Number of selected parameters.
     pub fn len(&self) -> usize {
-        self.indices.len()
+        self.columns.len()
     }
 
     /// Whether nothing is selected (never true for a constructed selection).
     pub fn is_empty(&self) -> bool {
-        self.indices.is_empty()
+        self.columns.is_empty()
     }
 
-    /// Names of the selected parameters.
+    /// Names of the selected parameters (a tied pair under its name, `tilt02` or `tilt13`).
     pub fn names(&self) -> Vec<&'static str> {
-        self.indices.iter().map(|&i| PARAMETER_NAMES[i]).collect()
+        self.columns
+            .iter()
+            .map(|c| match c.tied {
+                Some(_) => TIED_TILT_NAMES[c.index - PARAMETER_COUNT],
+                None => EXTENDED_PARAMETER_NAMES[c.index],
+            })
+            .collect()
     }
 
     /// Kinds (length or angle) of the selected parameters.
     pub fn kinds(&self) -> Vec<ParameterKind> {
-        self.indices.iter().map(|&i| parameter_kind(i)).collect()
+        self.columns
+            .iter()
+            .map(|c| parameter_kind(c.index))
+            .collect()
     }
 
-    /// The selected values of a geometry (mm, rad).
+    /// The selected values of a geometry (mm, rad); a tied pair reads its leading tilt (and
+    /// [`Self::insert`] then sets the other to it: a geometry whose opposite tilts differ
+    /// becomes one whose rigid part is zero, beta_2 = beta_0 and beta_3 = beta_1).
     pub fn extract(&self, geometry: &Geometry) -> Vec<f64> {
-        let k = geometry.to_vector();
-        self.indices.iter().map(|&i| k[i]).collect()
+        let k = geometry.to_extended_vector();
+        self.columns.iter().map(|c| k[c.index]).collect()
     }
 
-    /// `base` with the selected parameters replaced by `values`, as a 29-vector.
-    pub fn insert(&self, base: &[f64; PARAMETER_COUNT], values: &[f64]) -> [f64; PARAMETER_COUNT] {
+    /// `base` with the selected parameters replaced by `values` (both entries of a tied pair),
+    /// as an extended vector.
+    pub fn insert(
+        &self,
+        base: &[f64; EXTENDED_PARAMETER_COUNT],
+        values: &[f64],
+    ) -> [f64; EXTENDED_PARAMETER_COUNT] {
         let mut k = *base;
-        for (&i, &v) in self.indices.iter().zip(values) {
-            k[i] = v;
+        for (c, &v) in self.columns.iter().zip(values) {
+            k[c.index] = v;
+            if let Some(t) = c.tied {
+                k[t] = v;
+            }
         }
         k
+    }
+
+    /// The geometry of `base` with the selected parameters set to `values`, validated.
+    pub fn geometry(
+        &self,
+        base: &[f64; EXTENDED_PARAMETER_COUNT],
+        values: &[f64],
+    ) -> Result<Geometry, par4_model::ModelError> {
+        Geometry::from_extended_vector(&self.insert(base, values))
+    }
+
+    /// The derivatives over the selected columns of a row of derivatives over the extended
+    /// vector (`full` of 29 entries when no tilt is selected, else 33): a tied pair's column is
+    /// the sum of its two entries' (chain rule). Writes `out[..self.len()]`.
+    pub fn project(&self, full: &[f64], out: &mut [f64]) {
+        for (o, c) in out.iter_mut().zip(&self.columns) {
+            *o = full[c.index] + c.tied.map_or(0.0, |t| full[t]);
+        }
     }
 }
 
@@ -109,6 +220,33 @@ mod tests {
         assert!(!s.names().contains(&"xp0"));
         assert!(s.names().contains(&"q_offset0"));
         assert!(!s.names().iter().any(|n| n.starts_with("alpha")));
+        assert!(!s.is_extended());
+    }
+
+    #[test]
+    fn extended_default_adds_the_two_tilt_pairs() {
+        let s = ParameterSelection::extended_default();
+        assert_eq!(s.len(), 24);
+        assert!(s.is_extended());
+        assert_eq!(&s.names()[22..], &["tilt02", "tilt13"]);
+        assert_eq!(s.tied_index(22), Some(tilt_index(2)));
+        let base = Geometry::par4_nominal().to_extended_vector();
+        let mut values = s.extract(&Geometry::par4_nominal());
+        values[22] = 0.01;
+        values[23] = -0.02;
+        let k = s.insert(&base, &values);
+        assert_eq!(
+            [k[29], k[30], k[31], k[32]],
+            [0.01, -0.02, 0.01, -0.02],
+            "a tied pair sets both tilts"
+        );
+        let mut full = [0.0; EXTENDED_PARAMETER_COUNT];
+        full[29] = 1.0;
+        full[31] = 2.0;
+        full[32] = 5.0;
+        let mut out = vec![0.0; s.len()];
+        s.project(&full, &mut out);
+        assert_eq!(&out[22..], &[3.0, 5.0]);
     }
 
     #[test]
@@ -121,7 +259,14 @@ mod tests {
             ParameterSelection::from_names(&["h", "h"]),
             Err(IdentifyError::DuplicateParameter { .. })
         ));
+        assert!(matches!(
+            ParameterSelection::from_names(&["tilt2", "tilt02"]),
+            Err(IdentifyError::DuplicateParameter { name }) if name == "tilt02"
+        ));
         let s = ParameterSelection::from_names(&["h", "arm0"]).unwrap();
         assert_eq!(s.indices(), &[5, 28]);
+        let s = ParameterSelection::from_names(&["tilt3", "h", "tilt02"]).unwrap();
+        assert_eq!(s.indices(), &[28, 29, 32]);
+        assert_eq!(s.names(), vec!["h", "tilt02", "tilt3"]);
     }
 }

@@ -80,6 +80,10 @@ pub struct RandomErrors {
     pub angle_deg: f64,
     /// The parameters that receive an error; the others keep their nominal value.
     pub parameters: ParameterSelection,
+    /// Half-width for the tilts of the motor axes (deg; 0, the default, for the paper's
+    /// model): beta_0 = beta_2 and beta_1 = beta_3 drawn uniform in [-tilt, tilt], opposite
+    /// chains tilted alike as in the reference data, so the tilts have no rigid part.
+    pub tilt_deg: f64,
 }
 
 impl Default for RandomErrors {
@@ -90,6 +94,7 @@ impl Default for RandomErrors {
             length_mm: 3.0,
             angle_deg: 0.3,
             parameters: ParameterSelection::paper_default(),
+            tilt_deg: 0.0,
         }
     }
 }
@@ -587,6 +592,7 @@ impl Scenario {
             TrueGeometry::Random(r) => {
                 finite_at_least("true_geometry.length_mm", r.length_mm, 0.0)?;
                 finite_at_least("true_geometry.angle_deg", r.angle_deg, 0.0)?;
+                finite_at_least("true_geometry.tilt_deg", r.tilt_deg, 0.0)?;
             }
         }
         self.plan.sampling.validate()?;

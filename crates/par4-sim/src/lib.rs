@@ -33,6 +33,7 @@
 
 mod config;
 mod error;
+mod extended;
 mod measure;
 mod sampling;
 mod simulate;
@@ -46,6 +47,7 @@ pub use config::{
     ValidationConfig, ValidationTests, table1_errors, table1_true_geometry,
 };
 pub use error::SimError;
+pub use extended::{CandidateRecord, ModelSelectionRun, model_selection_run};
 pub use measure::{Stream, random_tracker_frame, run_seed, stream_rng};
 pub use sampling::{SampledPose, normalised_joint_extent, passes_selection, sample_poses};
 pub use simulate::{

@@ -4,7 +4,7 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use par4_identify::{Identification, RigidTransform};
-use par4_model::{Geometry, Joints, PARAMETER_NAMES, ParameterKind, parameter_kind};
+use par4_model::{Geometry, Joints, ParameterKind, parameter_kind};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -35,7 +35,18 @@ pub fn draw_true_geometry(
                 };
                 k[i] += size * (2.0 * rng.random::<f64>() - 1.0);
             }
-            Ok(Geometry::from_vector(&k)?)
+            let mut geometry = Geometry::from_vector(&k)?;
+            // Drawn after K, and only when asked for, so that a study without tilts draws
+            // the same robots as before the tilts existed.
+            if errors.tilt_deg > 0.0 {
+                for chain in 0..2 {
+                    let tilt = errors.tilt_deg.to_radians() * (2.0 * rng.random::<f64>() - 1.0);
+                    geometry.chains[chain].tilt = tilt;
+                    geometry.chains[chain + 2].tilt = tilt;
+                }
+                geometry.validate()?;
+            }
+            Ok(geometry)
         }
     }
 }
@@ -119,18 +130,19 @@ pub struct ParameterError {
 
 /// The errors of every identified parameter (file units).
 pub fn parameter_errors(identification: &Identification, truth: &Geometry) -> Vec<ParameterError> {
-    let nominal = identification.nominal.to_vector();
-    let identified = identification.geometry.to_vector();
-    let truth = truth.to_vector();
-    identification
-        .selection
+    let nominal = identification.nominal.to_extended_vector();
+    let identified = identification.geometry.to_extended_vector();
+    let truth = truth.to_extended_vector();
+    let selection = &identification.selection;
+    selection
         .indices()
         .iter()
-        .map(|&i| {
+        .zip(selection.names())
+        .map(|(&i, name)| {
             let kind = parameter_kind(i);
             let unit = kind.to_file_units(1.0);
             ParameterError {
-                name: PARAMETER_NAMES[i],
+                name,
                 unit: kind.file_unit(),
                 true_error: (truth[i] - nominal[i]) * unit,
                 identified_error: (identified[i] - nominal[i]) * unit,

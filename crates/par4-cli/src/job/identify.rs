@@ -20,6 +20,12 @@
 //! mode = "distances" | "positions" | "ikm"
 //! start = "inverse" | "nominal"            # mode "distances" only; default "inverse"
 //! allow_rank_deficient = false
+//! model = "paper" | "extended" | "auto"    # default "paper"
+//! extended_parameters = ["tilt02", "tilt13"]  # added for "extended" and "auto" (this default)
+//! folds = 5                                # "auto": cross-validation folds
+//! noise_mm = 0.00866                       # optional: tracker noise per coordinate
+//! validation = "validation.csv"            # optional held-out measurements (same forms as
+//!                                          # `measurements`)
 //! output = "folder"                        # default: next to the job, named after it
 //! [solver]
 //! ftol = 1e-12, xtol = 1e-12, gtol = 0.0, max_iterations = 200
@@ -54,6 +60,19 @@ pub(super) struct RawIdentifyJob {
     #[serde(default)]
     solver: RawSolver,
     output: Option<Spanned<String>>,
+    model: Option<Spanned<RawModel>>,
+    extended_parameters: Option<Spanned<Vec<Spanned<String>>>>,
+    folds: Option<Spanned<i64>>,
+    noise_mm: Option<Spanned<f64>>,
+    validation: Option<Spanned<RawMeasurements>>,
+}
+
+#[derive(Deserialize, Clone, Copy)]
+#[serde(rename_all = "lowercase")]
+enum RawModel {
+    Paper,
+    Extended,
+    Auto,
 }
 
 #[derive(Deserialize, Clone, Copy)]
@@ -87,6 +106,17 @@ pub struct IdentifyJob {
     pub solver: SolverSettings,
     /// The output folder (`output`, default: next to the job, named after its file stem).
     pub output: PathBuf,
+    /// Which model is fitted (`model`, default the paper's).
+    pub model: identify::ModelChoice,
+    /// The parameters the extended model adds to `parameters` (`extended_parameters`,
+    /// default the two tilt pairs without rigid part), in the order given.
+    pub extended_parameters: Vec<String>,
+    /// Cross-validation folds of `model = "auto"` (`folds`, default 5).
+    pub folds: usize,
+    /// The tracker's noise per coordinate (`noise_mm`), when known.
+    pub noise_mm: Option<f64>,
+    /// Held-out measurements (`validation`): distances between them before and after.
+    pub validation: Option<Measurements>,
 }
 
 /// The pairs of measurements whose distances are compared.
@@ -167,6 +197,39 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
                 ));
             }
         };
+        let model = match raw.model.as_ref().map(|m| *m.get_ref()) {
+            None | Some(RawModel::Paper) => identify::ModelChoice::Paper,
+            Some(RawModel::Extended) => identify::ModelChoice::Extended,
+            Some(RawModel::Auto) => identify::ModelChoice::Auto,
+        };
+        let extended_parameters =
+            extended_parameters(raw.extended_parameters.as_ref(), &parameters, source)?;
+        let folds = match &raw.folds {
+            None => 5,
+            Some(v) => match usize::try_from(*v.get_ref()) {
+                Ok(k) if k >= 2 => k,
+                _ => {
+                    return Err(source.at(
+                        v.span(),
+                        format!("`folds` = {} must be at least 2", v.get_ref()),
+                    ));
+                }
+            },
+        };
+        let noise_mm = match &raw.noise_mm {
+            None => None,
+            Some(v) if v.get_ref().is_finite() && *v.get_ref() > 0.0 => Some(*v.get_ref()),
+            Some(v) => {
+                return Err(source.at(
+                    v.span(),
+                    format!("`noise_mm` = {} must be a finite number > 0", v.get_ref()),
+                ));
+            }
+        };
+        let validation = match raw.validation {
+            None => None,
+            Some(v) => Some(Measurements::try_from(Located { raw: v, source })?),
+        };
         Ok(Self {
             nominal_path,
             nominal,
@@ -178,11 +241,57 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             allow_rank_deficient: raw.allow_rank_deficient,
             solver,
             output,
+            model,
+            extended_parameters,
+            folds,
+            noise_mm,
+            validation,
         })
     }
 }
 
+/// The names `extended_parameters` adds (default `tilt02`, `tilt13`): each must be a name
+/// the identification knows that is not already in `parameters`.
+fn extended_parameters(
+    list: Option<&Spanned<Vec<Spanned<String>>>>,
+    parameters: &[usize],
+    source: &super::source::Source,
+) -> anyhow::Result<Vec<String>> {
+    let Some(list) = list else {
+        return Ok(identify::TIED_TILT_NAMES.map(str::to_owned).to_vec());
+    };
+    if list.get_ref().is_empty() {
+        return Err(source.at(
+            list.span(),
+            "`extended_parameters` is empty: name at least one",
+        ));
+    }
+    let mut names: Vec<String> = parameters
+        .iter()
+        .map(|&i| PARAMETER_NAMES[i].to_owned())
+        .collect();
+    for name in list.get_ref() {
+        names.push(name.get_ref().clone());
+        if let Err(e) = identify::ParameterSelection::from_names(&names) {
+            return Err(source.at(name.span(), format!("`extended_parameters`: {e}")));
+        }
+    }
+    Ok(list.get_ref().iter().map(|n| n.get_ref().clone()).collect())
+}
+
 impl IdentifyJob {
+    /// The names of the extended model's parameters: `parameters`, then
+    /// `extended_parameters`.
+    pub fn extended_parameter_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = self
+            .parameter_names()
+            .iter()
+            .map(|n| (*n).to_owned())
+            .collect();
+        names.extend(self.extended_parameters.iter().cloned());
+        names
+    }
+
     /// The names of the selected parameters, in vector order.
     pub fn parameter_names(&self) -> Vec<&'static str> {
         self.parameters
@@ -215,8 +324,26 @@ impl IdentifyJob {
         };
         let s = &self.solver;
         tracing::info!("parameters: {}", self.parameter_names().join(", "));
+        let model = match self.model {
+            identify::ModelChoice::Paper => String::new(),
+            identify::ModelChoice::Extended => {
+                format!(
+                    ", model extended (+ {})",
+                    self.extended_parameters.join(", ")
+                )
+            }
+            identify::ModelChoice::Auto => format!(
+                ", model auto (paper or + {}, {} folds)",
+                self.extended_parameters.join(", "),
+                self.folds
+            ),
+        };
+        let validation = self
+            .validation
+            .as_ref()
+            .map_or(String::new(), |v| format!(", validation {}", v.describe()));
         format!(
-            "kind identify, nominal {}, measurements {}, {} parameters, mode {mode}, \
+            "kind identify, nominal {}, measurements {}, {} parameters{model}{validation}, mode {mode}, \
              pairs {pairs}{start}{rank}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \
              output {}",
             self.nominal_path.display(),

@@ -12,7 +12,8 @@
 //! start = "inverse" | "nominal"          # mode "distances" only; default "inverse"
 //! output = "folder"
 //! [truth]                                # default: Table I's errors
-//! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3 }
+//! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3,
+//!                                        #   tilt_deg = 0.0 }  (motor-axis tilts, opposite alike)
 //! [plan]
 //! points = 120, pairs = "consecutive" | "all", poses = "boundary" | "uniform",
 //! boundary_fraction = 0.2, joint_limit_deg = 45, max_parallel_condition = 50,
@@ -90,6 +91,8 @@ struct RawTruth {
 struct RawRandom {
     length_mm: f64,
     angle_deg: f64,
+    #[serde(default)]
+    tilt_deg: f64,
 }
 
 #[derive(Deserialize, Clone, Copy)]
@@ -275,6 +278,7 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
                 length_mm: r.length_mm,
                 angle_deg: r.angle_deg,
                 parameters: selection,
+                tilt_deg: r.tilt_deg,
             }),
             Some(_) => anyhow::bail!(
                 "{}: `[truth]` takes exactly one of `file` and `random`",

@@ -2,6 +2,7 @@
 //! self-contained `report.html` with the same figures inline.
 
 mod figures;
+mod model;
 
 use std::fmt::Write as _;
 
@@ -13,6 +14,7 @@ use crate::job::IdentifyJob;
 use crate::run::identify::estimates;
 
 pub use figures::{correlation_heatmap, distance_errors, histogram, html_escape, spectrum};
+pub use model::{ModelReport, Validation, model_selection_json, validation_json};
 
 /// File name and SVG text of each figure of an identification report.
 pub fn identify_figures(result: &Identification) -> Vec<(String, String)> {
@@ -90,6 +92,8 @@ pub struct IdentifyReport<'a> {
     pub params_name: &'a str,
     /// The figures, as from [`identify_figures`].
     pub figures: &'a [(String, String)],
+    /// The model chosen, the model-selection table and the validation on held-out data.
+    pub model: &'a ModelReport,
 }
 
 /// The rows a formulation left out, one line each: never dropped silently.
@@ -392,6 +396,7 @@ impl IdentifyReport<'_> {
         }
         let _ = writeln!(s, "![Correlation matrix](correlation.svg)");
         sections.push(("Identifiability and correlations".to_owned(), s));
+        sections.extend(model::sections(self.model));
         sections
     }
 

@@ -5,7 +5,6 @@ use par4_identify::{
     self as identify, CsvTable, Identification, IdentifyOptions, LmOptions, Measurements as Data,
     PairSelection, ParameterSelection,
 };
-use par4_model::PARAMETER_NAMES;
 use serde_json::json;
 
 use crate::exit::CliError;
@@ -75,6 +74,16 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         ..IdentifyOptions::default()
     };
     let campaign = identify::Campaign::from_measurements(&data)?;
+    let validation = match &job.validation {
+        Some(spec) => {
+            let (validation_data, _) = read_measurements(spec)?;
+            Some((
+                spec.file_label(),
+                identify::Campaign::from_measurements(&validation_data)?,
+            ))
+        }
+        None => None,
+    };
     tracing::info!(
         "{} measurements, {} pairs, {} parameters",
         data.len(),
@@ -88,11 +97,13 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         options.selection.len(),
         pairs.len()
     ));
+    let (identified, model_report) =
+        identify_model(job, &campaign, &pairs, &options, validation.as_ref())?;
     let identify::Identified {
         identification: result,
         positions: frame,
         inverse,
-    } = identify::identify(&job.nominal, &campaign, &pairs, &options)?;
+    } = identified;
     if let Some(inverse) = &inverse {
         for row in &inverse.excluded {
             tracing::warn!(
@@ -138,7 +149,10 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     };
     out.write(params_name, params)?;
     out.write("residuals.csv", residuals_csv(&result))?;
-    let summary = summary_json(&result, &data, frame.as_ref(), inverse.as_ref(), job);
+    let mut summary = summary_json(&result, &data, frame.as_ref(), inverse.as_ref(), job);
+    summary["model"] = json!(model_report.chosen.name());
+    summary["model_selection"] = report::model_selection_json(&model_report);
+    summary["validation"] = report::validation_json(&model_report);
     out.write(
         "summary.json",
         serde_json::to_string_pretty(&summary).context("summary.json")? + "\n",
@@ -155,6 +169,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         job,
         params_name,
         figures: &figures,
+        model: &model_report,
     };
     out.write("report.md", report.markdown())?;
     out.write("report.html", report.html())?;
@@ -185,6 +200,72 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             result.report.termination.describe()
         ))
     })
+}
+
+/// The identification of the model the job asks for (`model`), the model-selection table
+/// with `model = "auto"`, and the validation distances when the job has `validation`.
+fn identify_model(
+    job: &IdentifyJob,
+    campaign: &identify::Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    validation: Option<&(String, identify::Campaign)>,
+) -> Result<(identify::Identified, report::ModelReport), CliError> {
+    let extended = ParameterSelection::from_names(&job.extended_parameter_names())?;
+    let (identified, chosen, selection) = match job.model {
+        identify::ModelChoice::Paper => (
+            identify::identify(&job.nominal, campaign, pairs, options)?,
+            identify::ModelKind::Paper,
+            None,
+        ),
+        identify::ModelChoice::Extended => {
+            let extended_options = IdentifyOptions {
+                selection: extended,
+                ..options.clone()
+            };
+            (
+                identify::identify(&job.nominal, campaign, pairs, &extended_options)?,
+                identify::ModelKind::Extended,
+                None,
+            )
+        }
+        identify::ModelChoice::Auto => {
+            let selection_options = identify::ModelSelectionOptions {
+                extended,
+                folds: job.folds,
+                noise_mm: job.noise_mm,
+                ..identify::ModelSelectionOptions::default()
+            };
+            let selection = identify::select_model(
+                &job.nominal,
+                campaign,
+                pairs,
+                options,
+                &selection_options,
+                validation.map(|(_, c)| c),
+            )?;
+            tracing::info!("model {}: {}", selection.chosen.name(), selection.reason);
+            (
+                selection.chosen_candidate().identified.clone(),
+                selection.chosen,
+                Some(selection),
+            )
+        }
+    };
+    let validation = validation.map(|(label, v)| report::Validation {
+        label: label.clone(),
+        points: v.len(),
+        before: identify::predict_distances(&job.nominal, v),
+        after: identify::predict_distances(&identified.identification.geometry, v),
+    });
+    Ok((
+        identified,
+        report::ModelReport {
+            chosen,
+            selection,
+            validation,
+        },
+    ))
 }
 
 /// Above this many pairs `residuals.csv` summarises per point: all pairs of 2000 points would
@@ -268,17 +349,21 @@ fn point_residuals_csv(result: &Identification) -> String {
 
 /// One row of the estimates table: (name, nominal, identified, delta, std, unit), in file units.
 pub fn estimates(result: &Identification) -> Vec<(&'static str, f64, f64, f64, f64, &'static str)> {
-    let (nominal, identified) = (result.nominal.to_vector(), result.geometry.to_vector());
+    let (nominal, identified) = (
+        result.nominal.to_extended_vector(),
+        result.geometry.to_extended_vector(),
+    );
     result
         .selection
         .indices()
         .iter()
+        .zip(result.selection.names())
         .enumerate()
-        .map(|(k, &i)| {
+        .map(|(k, (&i, name))| {
             let kind = par4_model::parameter_kind(i);
             let f = |v: f64| kind.to_file_units(v);
             (
-                PARAMETER_NAMES[i],
+                name,
                 f(nominal[i]),
                 f(identified[i]),
                 f(identified[i] - nominal[i]),

@@ -8,6 +8,7 @@ mod html_report;
 mod interrupt;
 mod jobs;
 mod kinematics;
+mod model;
 mod numerical;
 mod progress;
 mod studies;

@@ -1,7 +1,7 @@
 //! Identifiability: the numerical rank of the scaled Jacobian and its null space, each
 //! direction written in named parameters and recognised when it is a rigid motion of the base.
 
-use par4_model::{Geometry, PARAMETER_COUNT};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry};
 
 use super::ColumnInfo;
 use super::spectrum::ScaledSvd;
@@ -103,9 +103,12 @@ pub(super) fn identifiability_from(
 }
 
 /// The rigid motions of the base that distance data cannot see: translations along x0, y0, z0
-/// and the rotation about z0, as tangent vectors in the 29-parameter space.
-fn rigid_motion_generators(geometry: &Geometry) -> [([f64; PARAMETER_COUNT], &'static str); 4] {
-    let mut generators = [([0.0; PARAMETER_COUNT], ""); 4];
+/// and the rotation about z0, as tangent vectors in the space of the extended vector (they
+/// leave the tilts alone: the tilts are about u_i, which turns with alpha_i).
+fn rigid_motion_generators(
+    geometry: &Geometry,
+) -> [([f64; EXTENDED_PARAMETER_COUNT], &'static str); 4] {
+    let mut generators = [([0.0; EXTENDED_PARAMETER_COUNT], ""); 4];
     for (i, c) in geometry.chains.iter().enumerate() {
         let base = i * 7;
         generators[0].0[base] = 1.0;
@@ -173,11 +176,16 @@ fn name_null_space(
                 .map(|(i, &v)| (columns[i].name.clone(), to_file(i, v) / lead_file))
                 .collect();
             let expression = format_terms(&terms);
-            let mut full = [0.0; PARAMETER_COUNT];
+            let mut full = [0.0; EXTENDED_PARAMETER_COUNT];
             let mut outside_geometry = false;
             for (i, &v) in r.iter().enumerate() {
                 match columns[i].geometry_index {
-                    Some(k) => full[k] = v,
+                    Some(k) => {
+                        full[k] = v;
+                        if let Some(t) = columns[i].tied_index {
+                            full[t] = v;
+                        }
+                    }
                     None => outside_geometry |= v.abs() > 1e-9,
                 }
             }
@@ -219,12 +227,13 @@ fn format_terms(terms: &[(String, f64)]) -> String {
 
 /// Whether a direction of parameter space is a rigid motion of the base, and which.
 fn describe_direction(
-    direction: &[f64; PARAMETER_COUNT],
-    generators: &[([f64; PARAMETER_COUNT], &'static str); 4],
+    direction: &[f64; EXTENDED_PARAMETER_COUNT],
+    generators: &[([f64; EXTENDED_PARAMETER_COUNT], &'static str); 4],
 ) -> String {
     // Least squares of the direction on the generators (4 x 4 normal equations).
-    let g = nalgebra::SMatrix::<f64, PARAMETER_COUNT, 4>::from_fn(|r, c| generators[c].0[r]);
-    let d = nalgebra::SVector::<f64, PARAMETER_COUNT>::from_column_slice(direction);
+    let g =
+        nalgebra::SMatrix::<f64, EXTENDED_PARAMETER_COUNT, 4>::from_fn(|r, c| generators[c].0[r]);
+    let d = nalgebra::SVector::<f64, EXTENDED_PARAMETER_COUNT>::from_column_slice(direction);
     let Some(coefficients) = (g.transpose() * g).lu().solve(&(g.transpose() * d)) else {
         return "these parameters compensate each other exactly for the measured poses".to_owned();
     };

@@ -5,14 +5,17 @@
 //! - [`identifiability`]: rank, condition number, singular values and the null space, with
 //!   the rigid motions of the base named;
 //! - [`uncertainty`]: standard deviations and correlations, sigma^2 (J^T J)^+;
+//! - [`statistics`]: the F distribution's tail, for the test between nested models;
 //! - [`spectrum`]: the scaled SVD they share, from J, from `J^T J`, or from a reduced
 //!   information matrix.
 
 mod identifiability;
 mod spectrum;
+mod statistics;
 mod uncertainty;
 
 pub use identifiability::{DEFAULT_RANK_RCOND, Identifiability, NullCombination};
+pub use statistics::f_distribution_upper_tail;
 pub use uncertainty::Uncertainty;
 
 use faer::MatRef;
@@ -31,8 +34,11 @@ pub struct ColumnInfo {
     pub name: String,
     /// Length or angle, for units.
     pub kind: par4_model::ParameterKind,
-    /// Its index among the 29 of K, if it is a geometric parameter.
+    /// Its index in the extended vector (the 29 of K, then the tilts), if it is a geometric
+    /// parameter; for a tied pair of tilts, the leading tilt's.
     pub geometry_index: Option<usize>,
+    /// For a tied pair of tilts, the index of the tilt that follows the leading one.
+    pub tied_index: Option<usize>,
 }
 
 impl ParameterSelection {
@@ -40,10 +46,13 @@ impl ParameterSelection {
     pub fn columns(&self) -> Vec<ColumnInfo> {
         self.indices()
             .iter()
-            .map(|&i| ColumnInfo {
-                name: par4_model::PARAMETER_NAMES[i].to_owned(),
+            .zip(self.names())
+            .enumerate()
+            .map(|(column, (&i, name))| ColumnInfo {
+                name: name.to_owned(),
                 kind: par4_model::parameter_kind(i),
                 geometry_index: Some(i),
+                tied_index: self.tied_index(column),
             })
             .collect()
     }
@@ -63,6 +72,7 @@ pub(crate) fn with_frame_columns(selection: &ParameterSelection) -> Vec<ColumnIn
             name: (*name).to_owned(),
             kind,
             geometry_index: None,
+            tied_index: None,
         });
     }
     columns

@@ -197,8 +197,7 @@ impl<'a> Engine<'a> {
         let selection = &options.selection;
         let x0 = selection.extract(geometry);
         let rcond = options.solver.rank_rcond;
-        let identified =
-            |x: &[f64]| Geometry::from_vector(&selection.insert(&before.nominal.to_vector(), x));
+        let identified = |x: &[f64]| selection.geometry(&before.nominal.to_extended_vector(), x);
         let (solution, measured) = match &mut self {
             Self::Dense { problem, jacobian } => {
                 let result = levenberg_marquardt(problem, &x0, &options.solver);

@@ -9,6 +9,10 @@
 //! - [`inverse`]: the inverse (IKM-residual) formulation, its rounds, pending rows and misfit
 //!   re-solves;
 //! - [`positions`]: the position formulation with the tracker frame;
+//! - [`model_selection`]: the paper's model against the extended one (tilted motor axes),
+//!   by cross-validation, an F-test and held-out validation data;
+//! - [`point_noise`]: standard deviations propagated from the points' noise, right for any
+//!   pair set;
 //! - [`result`]: what they return.
 //!
 //! [`identify`] dispatches on the formulation, once, for the command line and the simulation
@@ -16,13 +20,21 @@
 
 mod distances;
 mod inverse;
+mod model_selection;
 mod options;
+mod point_noise;
 mod positions;
 mod result;
 
 pub use distances::identify_distances;
 pub use inverse::{identify_ikm, identify_inverse};
+pub use model_selection::{
+    CandidateEvaluation, CrossValidation, ModelChoice, ModelKind, ModelSelection,
+    ModelSelectionOptions, Prediction, cross_validate, f_test, fold_of, predict_distances,
+    select_model,
+};
 pub use options::{DistanceSolver, Formulation, IdentifyOptions, STREAMED_JACOBIAN_ENTRIES, Start};
+pub use point_noise::point_noise_std;
 pub use positions::identify_positions;
 pub use result::{
     ExcludedRow, Exclusion, Identification, Identified, IkmIdentification, InverseIdentification,

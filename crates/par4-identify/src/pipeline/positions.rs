@@ -73,7 +73,7 @@ pub fn identify_positions(
     identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
     let result = levenberg_marquardt(&mut problem, &x0, &options.solver);
     let (k, _) = problem.split(&result.x);
-    let geometry = Geometry::from_vector(&selection.insert(&nominal.to_vector(), k))?;
+    let geometry = selection.geometry(&nominal.to_extended_vector(), k)?;
     let mut residuals_after = vec![0.0; m];
     if problem.residuals(&result.x, &mut residuals_after).is_err()
         || problem.jacobian(&result.x, jacobian.as_mut()).is_err()

@@ -2,7 +2,7 @@
 //! dense pairs x parameters Jacobian dr_k/dK = u_k^T (dp_a/dK - dp_b/dK).
 
 use faer::{Mat, MatMut};
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose};
 
 use super::measured_distances;
 use super::tracking::ModeTracker;
@@ -18,7 +18,7 @@ use crate::{Campaign, ParameterSelection, RowFailure};
 /// point cannot be followed is reported to the solver as an evaluation failure, which shrinks
 /// the trust region instead of aborting.
 pub struct DistanceProblem<'a> {
-    base: [f64; PARAMETER_COUNT],
+    base: [f64; EXTENDED_PARAMETER_COUNT],
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
     pairs: &'a [(usize, usize)],
@@ -85,7 +85,7 @@ impl<'a> DistanceProblem<'a> {
         assert_eq!(start_poses.len(), campaign.len(), "one start pose per row");
         let joints = campaign.joints();
         Self {
-            base: geometry.to_vector(),
+            base: geometry.to_extended_vector(),
             selection,
             joints,
             pairs,
@@ -141,7 +141,9 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         }
         // A failed evaluation leaves the trial poses half written.
         self.residual_memo.valid = false;
-        let geometry = Geometry::from_vector(&self.selection.insert(&self.base, x))
+        let geometry = self
+            .selection
+            .geometry(&self.base, x)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
             .evaluate(geometry.kinematics(), x, self.joints)?;
@@ -190,7 +192,7 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         // row-major buffer and then written column by column, because faer stores columns
         // contiguously: writing across a row of a 7140-row Jacobian would touch n cache lines
         // per residual.
-        let mut rows = [[0.0; PARAMETER_COUNT]; PAIRS_PER_BLOCK];
+        let mut rows = [[0.0; EXTENDED_PARAMETER_COUNT]; PAIRS_PER_BLOCK];
         for (block, (pairs, directions)) in self
             .pairs
             .chunks(PAIRS_PER_BLOCK)

@@ -13,7 +13,7 @@
 //! nothing.
 
 use faer::MatMut;
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose};
 use rayon::prelude::*;
 
 use super::tracking::ModeTracker;
@@ -156,7 +156,7 @@ fn same_point(a: &[f64], b: &[f64]) -> bool {
 /// Jacobian rows), for [`crate::levenberg_marquardt_normal_equations`]. The parallel loops run
 /// on the current rayon pool (the global one unless the caller installs another).
 pub struct StreamedDistanceProblem<'a> {
-    base: [f64; PARAMETER_COUNT],
+    base: [f64; EXTENDED_PARAMETER_COUNT],
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
     points: &'a [[f64; 3]],
@@ -230,7 +230,7 @@ impl<'a> StreamedDistanceProblem<'a> {
         let n = selection.len();
         let blocks = pairs.blocks();
         Self {
-            base: nominal.to_vector(),
+            base: nominal.to_extended_vector(),
             selection,
             joints,
             points,
@@ -298,7 +298,9 @@ impl<'a> StreamedDistanceProblem<'a> {
         }
         // A failed evaluation leaves the trial poses half written.
         self.evaluated_x = None;
-        let geometry = Geometry::from_vector(&self.selection.insert(&self.base, x))
+        let geometry = self
+            .selection
+            .geometry(&self.base, x)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
             .evaluate(geometry.kinematics(), x, self.joints)?;
@@ -381,7 +383,7 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                 .zip(&self.blocks)
                 .for_each(|(acc, &block)| {
                     acc.clear();
-                    let mut g = [0.0; PARAMETER_COUNT];
+                    let mut g = [0.0; EXTENDED_PARAMETER_COUNT];
                     pairs.for_each_in(block, |a, b| {
                         let (pa, pb) = (poses[a].position(), poses[b].position());
                         let d = point_distance(pa, pb);

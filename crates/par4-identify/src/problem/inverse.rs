@@ -24,7 +24,8 @@ use std::ops::Range;
 use faer::MatMut;
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use par4_model::{
-    Geometry, Joints, Kinematics, PARAMETER_COUNT, PARAMETERS_PER_CHAIN, Pose, wrap_angle,
+    EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, PARAMETERS_PER_CHAIN,
+    Pose, tilt_index, wrap_angle,
 };
 
 use crate::frame::frame_rotation;
@@ -39,6 +40,10 @@ pub(crate) const THETA_SCAN_STEP: f64 = std::f64::consts::TAU / THETA_SCAN_STEPS
 /// Levenberg-Marquardt step moves it anyway.
 const REFINE_TOLERANCE: f64 = 1e-9;
 
+/// The entries of [`InverseProblem::chain_columns`] past a chain's own 7 parameters.
+const H_ENTRY: usize = PARAMETERS_PER_CHAIN;
+const TILT_ENTRY: usize = PARAMETERS_PER_CHAIN + 1;
+
 /// Gauss-Newton steps of a point's theta per refinement.
 const REFINE_STEPS: usize = 3;
 
@@ -46,10 +51,11 @@ const REFINE_STEPS: usize = 3;
 /// need of the geometry.
 #[derive(Clone)]
 pub(crate) struct InverseProblem<'a> {
-    base: [f64; PARAMETER_COUNT],
+    base: [f64; EXTENDED_PARAMETER_COUNT],
     selection: &'a ParameterSelection,
     /// Per chain, the selected parameters that chain's closure depends on: (column among the
-    /// shared unknowns, index within the chain's 7, or 7 for h).
+    /// shared unknowns, index within the chain's 7, or [`H_ENTRY`] for h, [`TILT_ENTRY`] for
+    /// the chain's tilt).
     chain_columns: [Vec<(usize, usize)>; 4],
     joints: Vec<Joints>,
     /// R0 m_k: the measured points turned by the rotation of the start registration.
@@ -79,22 +85,28 @@ impl<'a> InverseProblem<'a> {
         rotation0: Matrix3<f64>,
     ) -> Self {
         let chain_columns = std::array::from_fn(|chain| {
+            let entry_of = |p: usize| -> Option<usize> {
+                if p == PARAMETER_COUNT - 1 {
+                    (chain >= 2).then_some(H_ENTRY)
+                } else if p >= PARAMETER_COUNT {
+                    (p == tilt_index(chain)).then_some(TILT_ENTRY)
+                } else {
+                    (p / PARAMETERS_PER_CHAIN == chain).then_some(p % PARAMETERS_PER_CHAIN)
+                }
+            };
+            // A tied pair of tilts is one column that both of its chains depend on.
             selection
                 .indices()
                 .iter()
                 .enumerate()
                 .filter_map(|(column, &p)| {
-                    if p == PARAMETER_COUNT - 1 {
-                        (chain >= 2).then_some((column, PARAMETERS_PER_CHAIN))
-                    } else {
-                        (p / PARAMETERS_PER_CHAIN == chain)
-                            .then_some((column, p % PARAMETERS_PER_CHAIN))
-                    }
+                    let tied = selection.tied_index(column).and_then(entry_of);
+                    entry_of(p).or(tied).map(|entry| (column, entry))
                 })
                 .collect()
         });
         Self {
-            base: base.to_vector(),
+            base: base.to_extended_vector(),
             selection,
             chain_columns,
             joints,
@@ -125,12 +137,9 @@ impl<'a> InverseProblem<'a> {
 
     /// The geometry of the shared unknowns `x`.
     pub(crate) fn geometry(&self, x: &[f64]) -> Option<Geometry> {
-        Geometry::from_vector(
-            &self
-                .selection
-                .insert(&self.base, &x[..self.selection.len()]),
-        )
-        .ok()
+        self.selection
+            .geometry(&self.base, &x[..self.selection.len()])
+            .ok()
     }
 
     /// The tracker-to-robot transform of the shared unknowns `x`.
@@ -283,10 +292,10 @@ impl<'a> InverseProblem<'a> {
                 shared[(row, column)] = 0.0;
             }
             for &(column, within) in &self.chain_columns[i] {
-                let dq = if within < PARAMETERS_PER_CHAIN {
-                    d.dq_dchain[i][within]
-                } else {
-                    d.dq_dh[i]
+                let dq = match within {
+                    H_ENTRY => d.dq_dh[i],
+                    TILT_ENTRY => d.dq_dtilt[i],
+                    _ => d.dq_dchain[i][within],
                 };
                 shared[(row, column)] = w * dq;
             }
@@ -434,6 +443,121 @@ impl BlockSparseProblem for InverseProblem<'_> {
                 }
                 if !moved || delta.abs() < REFINE_TOLERANCE {
                     break;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+    use proptest::prelude::*;
+
+    /// The names of a selection over the tilts: the tied pairs with the paper's 22, or the four
+    /// free tilts with every parameter of K but P0.
+    fn selection(free: bool) -> ParameterSelection {
+        if free {
+            let names: Vec<&str> = par4_model::EXTENDED_PARAMETER_NAMES
+                .iter()
+                .copied()
+                .filter(|n| !["xp0", "yp0", "zp0"].contains(n))
+                .collect();
+            ParameterSelection::from_names(&names).unwrap()
+        } else {
+            ParameterSelection::extended_default()
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+        /// The inverse problem's Jacobian over the shared unknowns (tilts included) and the
+        /// plate rotations against central differences of its residuals.
+        #[test]
+        fn inverse_jacobian_over_the_tilts_matches_finite_differences(
+            tilts in proptest::array::uniform4(-1.0f64..1.0),
+            offset in -5.0f64..5.0,
+            free in any::<bool>(),
+        ) {
+            let mut truth = Geometry::par4_nominal();
+            truth.chains[1].arm += offset;
+            truth.chains[3].q_offset += 0.01 * offset.to_radians();
+            for (chain, t) in truth.chains.iter_mut().zip(tilts) {
+                chain.tilt = t.to_radians();
+            }
+            if !free {
+                // The tied pairs linearise at tilts they can represent.
+                truth.chains[2].tilt = truth.chains[0].tilt;
+                truth.chains[3].tilt = truth.chains[1].tilt;
+            }
+            let model = truth.kinematics();
+            let poses: Vec<Pose> = (0..6)
+                .map(|k| {
+                    let t = k as f64;
+                    Pose::from_degrees(
+                        120.0 * (0.9 * t).sin(),
+                        -50.0 + 110.0 * (1.3 * t).cos(),
+                        -450.0 + 60.0 * (0.5 * t).sin(),
+                        20.0 * (1.1 * t).sin(),
+                    )
+                })
+                .collect();
+            let joints: Vec<Joints> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+            let points: Vec<[f64; 3]> = poses.iter().map(|p| p.position()).collect();
+            let selection = selection(free);
+            let problem = InverseProblem::new(
+                &truth, &truth, &selection, joints, &points, Matrix3::identity(),
+            );
+            let mut shared = selection.extract(&truth);
+            // Off the solution, so that the residuals are not zero.
+            shared.extend_from_slice(&[0.002, -0.001, 0.003, 0.4, -0.3, 0.2]);
+            let thetas: Vec<f64> = poses.iter().map(|p| p.theta + 0.01).collect();
+            let (m, n) = (4 * poses.len(), shared.len());
+            let context = problem.context(&shared).unwrap();
+            let mut jacobian = Mat::<f64>::zeros(m, n);
+            let mut private_column = vec![0.0; m];
+            problem
+                .jacobian(&context, 0..poses.len(), &thetas, jacobian.as_mut(), &mut private_column)
+                .unwrap();
+            let residuals_at = |shared: &[f64], thetas: &[f64]| {
+                let context = problem.context(shared).unwrap();
+                let mut r = vec![0.0; m];
+                problem.residuals(&context, 0..poses.len(), thetas, &mut r).unwrap();
+                r
+            };
+            let kinds = selection.kinds();
+            for c in 0..n {
+                let angle = if c < selection.len() {
+                    kinds[c] == par4_model::ParameterKind::Angle
+                } else {
+                    c < selection.len() + 3
+                };
+                let step = if angle { 1e-6 } else { 1e-4 };
+                let (mut plus, mut minus) = (shared.clone(), shared.clone());
+                plus[c] += step;
+                minus[c] -= step;
+                let (rp, rm) = (residuals_at(&plus, &thetas), residuals_at(&minus, &thetas));
+                for row in 0..m {
+                    let fd = (rp[row] - rm[row]) / (2.0 * step);
+                    let analytic = jacobian[(row, c)];
+                    prop_assert!(
+                        (fd - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
+                        "row {row}, column {c}: {analytic} vs {fd}"
+                    );
+                }
+            }
+            for k in 0..poses.len() {
+                let step = 1e-6;
+                let (mut plus, mut minus) = (thetas.clone(), thetas.clone());
+                plus[k] += step;
+                minus[k] -= step;
+                let (rp, rm) = (residuals_at(&shared, &plus), residuals_at(&shared, &minus));
+                for i in 0..4 {
+                    let row = 4 * k + i;
+                    let fd = (rp[row] - rm[row]) / (2.0 * step);
+                    prop_assert!((fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0));
                 }
             }
         }

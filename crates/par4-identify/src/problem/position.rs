@@ -4,7 +4,7 @@
 
 use faer::MatMut;
 use nalgebra::{Matrix3, Vector3};
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose};
 
 use super::tracking::ModeTracker;
 use crate::frame::frame_rotation;
@@ -23,7 +23,7 @@ pub const FRAME_PARAMETER_NAMES: [&str; 6] = [
 
 /// Residuals R p_i(K) + O - m_i, three per point.
 pub(crate) struct PositionProblem<'a> {
-    base: [f64; PARAMETER_COUNT],
+    base: [f64; EXTENDED_PARAMETER_COUNT],
     selection: &'a ParameterSelection,
     joints: &'a [Joints],
     points: &'a [[f64; 3]],
@@ -48,7 +48,7 @@ impl<'a> PositionProblem<'a> {
         let mut x0 = selection.extract(geometry);
         x0.extend_from_slice(&[0.0, 0.0, 0.0, t.x, t.y, t.z]);
         let problem = Self {
-            base: geometry.to_vector(),
+            base: geometry.to_extended_vector(),
             selection,
             joints: campaign.joints(),
             points: campaign.points(),
@@ -101,7 +101,9 @@ impl LeastSquaresProblem for PositionProblem<'_> {
 
     fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed> {
         let (k, frame) = self.split(x);
-        let geometry = Geometry::from_vector(&self.selection.insert(&self.base, k))
+        let geometry = self
+            .selection
+            .geometry(&self.base, k)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
             .evaluate(geometry.kinematics(), k, self.joints)?;
@@ -163,7 +165,45 @@ mod tests {
         let mut truth = Geometry::par4_nominal();
         truth.chains[1].arm += 2.0;
         truth.chains[2].q_offset += 0.2_f64.to_radians();
-        let model = Geometry::par4_nominal().kinematics();
+        check_jacobian(
+            truth,
+            Geometry::par4_nominal(),
+            ParameterSelection::paper_default(),
+        );
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 12, ..Default::default() })]
+
+        /// The same over the tilts, tied and free, linearised at a tilted geometry.
+        #[test]
+        fn position_jacobian_over_the_tilts_matches_finite_differences(
+            tilts in proptest::array::uniform4(-1.0f64..1.0),
+            free in proptest::prelude::any::<bool>(),
+        ) {
+            let mut at = Geometry::par4_nominal();
+            for (chain, t) in at.chains.iter_mut().zip(tilts) {
+                chain.tilt = t.to_radians();
+            }
+            if !free {
+                // The tied pairs linearise at tilts they can represent.
+                at.chains[2].tilt = at.chains[0].tilt;
+                at.chains[3].tilt = at.chains[1].tilt;
+            }
+            let mut truth = at;
+            truth.chains[1].arm += 1.0;
+            let selection = if free {
+                ParameterSelection::from_names(&["arm1", "q_offset2", "tilt0", "tilt1", "tilt2", "tilt3", "alpha1"]).unwrap()
+            } else {
+                ParameterSelection::extended_default()
+            };
+            check_jacobian(truth, at, selection);
+        }
+    }
+
+    fn check_jacobian(truth: Geometry, nominal: Geometry, selection: ParameterSelection) {
+        // Joints commanded by the geometry of linearisation, so that its poses are its own.
+        let model = nominal.kinematics();
         let frame = RigidTransform::from_euler_zyx(0.7, -0.2, 0.15, [1500.0, -800.0, 300.0]);
         let mut joints = Vec::new();
         let mut points = Vec::new();
@@ -180,8 +220,6 @@ mod tests {
             joints.push(q);
             points.push(frame.apply(p));
         }
-        let nominal = Geometry::par4_nominal();
-        let selection = ParameterSelection::paper_default();
         let campaign = Campaign::new(joints, points).unwrap();
         let start = crate::cold_poses(&nominal, &campaign).unwrap();
         let start_frame = RigidTransform {
@@ -195,7 +233,9 @@ mod tests {
         x0.extend_from_slice(&[phi + 0.01, gamma - 0.01, psi + 0.02, 1490.0, -790.0, 310.0]);
         let (m, n) = (problem.residual_count(), problem.parameter_count());
         let mut r = vec![0.0; m];
-        problem.residuals(&x0, &mut r).unwrap();
+        if problem.residuals(&x0, &mut r).is_err() {
+            panic!("at the start: {:?}", problem.last_failure());
+        }
         let mut jacobian = Mat::<f64>::zeros(m, n);
         problem.jacobian(&x0, jacobian.as_mut()).unwrap();
         for col in 0..n {

@@ -1,6 +1,8 @@
 //! Following each measured point's assembly mode while the geometry changes.
 
-use par4_model::{AssemblyMode, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
+use par4_model::{
+    AssemblyMode, EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose,
+};
 
 use rayon::prelude::*;
 
@@ -22,7 +24,7 @@ pub(crate) struct ModeTracker {
     pub(crate) trial_poses: Vec<Pose>,
     assembly_modes: Vec<Option<AssemblyMode>>,
     /// Per point, dx/dK (4 rows: X, Y, Z, theta) over the selected parameters, row-major.
-    sensitivities: Vec<[f64; 4 * PARAMETER_COUNT]>,
+    sensitivities: Vec<[f64; 4 * EXTENDED_PARAMETER_COUNT]>,
     accepted_x: Vec<f64>,
     has_sensitivities: bool,
     trial_kinematics: Option<Kinematics>,
@@ -60,7 +62,7 @@ impl ModeTracker {
             trial_poses: start_poses.clone(),
             accepted_poses: start_poses,
             assembly_modes,
-            sensitivities: vec![[0.0; 4 * PARAMETER_COUNT]; joints.len()],
+            sensitivities: vec![[0.0; 4 * EXTENDED_PARAMETER_COUNT]; joints.len()],
             accepted_x: vec![0.0; parameters],
             has_sensitivities: false,
             trial_kinematics: None,
@@ -149,15 +151,23 @@ impl ModeTracker {
         let n = self.accepted_x.len();
         self.accepted_x.copy_from_slice(&x[..n]);
         let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
-        let columns = selection.indices();
-        let n = columns.len();
+        let n = selection.len();
+        let extended = selection.is_extended();
         let poses = &self.accepted_poses;
-        let sensitivity = |i: usize, s: &mut [f64; 4 * PARAMETER_COUNT]| {
-            let mut full = [[0.0; PARAMETER_COUNT]; 4];
-            model.pose_sensitivity_into(&poses[i], &joints[i], &mut full)?;
-            for r in 0..4 {
-                for (c, &col) in columns.iter().enumerate() {
-                    s[r * n + c] = full[r][col];
+        // The paper's selections take dx/dK over K's 29 columns only, as before the extension;
+        // a selection with a tilt takes the 33 of the extended vector.
+        let sensitivity = |i: usize, s: &mut [f64; 4 * EXTENDED_PARAMETER_COUNT]| {
+            if extended {
+                let mut full = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
+                model.pose_sensitivity_extended_into(&poses[i], &joints[i], &mut full)?;
+                for (r, row) in full.iter().enumerate() {
+                    selection.project(row, &mut s[r * n..(r + 1) * n]);
+                }
+            } else {
+                let mut full = [[0.0; PARAMETER_COUNT]; 4];
+                model.pose_sensitivity_into(&poses[i], &joints[i], &mut full)?;
+                for (r, row) in full.iter().enumerate() {
+                    selection.project(row, &mut s[r * n..(r + 1) * n]);
                 }
             }
             Ok::<(), par4_model::ModelError>(())
@@ -169,7 +179,7 @@ impl ModeTracker {
             .enumerate()
             .try_for_each(|(i, s)| sensitivity(i, s).map_err(|_| ()));
         if computed.is_err() {
-            let mut scratch = [0.0; 4 * PARAMETER_COUNT];
+            let mut scratch = [0.0; 4 * EXTENDED_PARAMETER_COUNT];
             if let Some((i, e)) =
                 (0..joints.len()).find_map(|i| sensitivity(i, &mut scratch).err().map(|e| (i, e)))
             {
@@ -192,7 +202,7 @@ impl ModeTracker {
     }
 
     /// dx/dK of point i at the accepted iterate: rows X, Y, Z, theta of `n` entries each.
-    pub(crate) fn sensitivity(&self, i: usize) -> &[f64; 4 * PARAMETER_COUNT] {
+    pub(crate) fn sensitivity(&self, i: usize) -> &[f64; 4 * EXTENDED_PARAMETER_COUNT] {
         &self.sensitivities[i]
     }
 }

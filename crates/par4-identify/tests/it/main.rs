@@ -3,6 +3,7 @@
 //! - `campaign_a`: the reference optimum of `fixtures/campaign_a`, reached in both pair modes;
 //! - `identification`: simulated campaigns, exact recovery, convergence counts, refusals;
 //! - `inverse`: the IKM-residual formulation and the two-stage pipeline;
+//! - `extended`: the tilts of the motor axes in every formulation and the model selection;
 //! - `jacobian`: the analytic Jacobian of the distance residuals against finite differences;
 //! - `streamed`: the streamed normal equations against the dense Jacobian;
 //! - `registration`: the closed-form rigid registration of eq. 22-25;
@@ -17,6 +18,7 @@
 
 mod campaign_a;
 mod common;
+mod extended;
 mod fuzz_readers;
 mod identification;
 mod inverse;

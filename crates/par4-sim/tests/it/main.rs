@@ -5,6 +5,7 @@
 //! holding `main.rs` and writes beside it.
 
 mod determinism;
+mod extended;
 mod measures;
 mod sampling;
 mod studies;

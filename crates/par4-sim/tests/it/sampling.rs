@@ -36,7 +36,7 @@ proptest! {
         boundary in any::<bool>(),
     ) {
         let nominal = Geometry::par4_nominal();
-        let errors = RandomErrors { length_mm, angle_deg, parameters: ParameterSelection::paper_default() };
+        let errors = RandomErrors { length_mm, angle_deg, parameters: ParameterSelection::paper_default(), tilt_deg: 0.0 };
         let truth = draw_true_geometry(&nominal, &TrueGeometry::Random(errors), &mut stream_rng(seed, Stream::TrueGeometry)).unwrap();
         let sampling = PoseSampling::default();
         let selection = if boundary { PoseSelection::default() } else { PoseSelection::Uniform };
@@ -222,6 +222,7 @@ fn a_fixed_true_geometry_is_used_as_is_and_a_random_one_stays_within_its_sizes()
         length_mm: 2.0,
         angle_deg: 0.5,
         parameters: selection.clone(),
+        tilt_deg: 0.0,
     };
     let g = draw_true_geometry(
         &nominal,

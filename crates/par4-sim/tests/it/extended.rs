@@ -1,0 +1,129 @@
+//! The acceptance of the extended model on simulated robots: tilted robots (up to +-0.3 deg,
+//! opposite chains alike, 120 points) are recognised and calibrated to the noise with their
+//! tilts within their standard deviations; untilted robots keep the paper's model.
+//!
+//! Smaller Monte Carlo studies than the 200 runs of docs/extended-model.md, which come from
+//! `cargo run --release -p par4-sim --example extended_model`.
+
+use par4_identify::ModelSelectionOptions;
+use par4_sim::{
+    PAPER_TRACKER_SIGMA_MM, PairMode, RandomErrors, SimulationConfig, TrueGeometry,
+    model_selection_run,
+};
+
+fn config(tilt_deg: f64, pairs: PairMode, seed: u64) -> SimulationConfig {
+    let mut config = SimulationConfig::default();
+    config.scenario.true_geometry = TrueGeometry::Random(RandomErrors {
+        tilt_deg,
+        ..RandomErrors::default()
+    });
+    config.scenario.plan.points = 120;
+    config.scenario.plan.pairs = pairs;
+    config.seed = seed;
+    config
+}
+
+fn options() -> ModelSelectionOptions {
+    ModelSelectionOptions {
+        noise_mm: Some(PAPER_TRACKER_SIGMA_MM),
+        ..ModelSelectionOptions::default()
+    }
+}
+
+/// Tilts up to 0.3 deg: `auto` chooses the extended model, the distance errors after
+/// calibration are at the noise, and the tilts land within their standard deviations, whose
+/// size the normalised errors check (their rms is about 1 when the reported std is right).
+fn tilted_robots_are_recognised(pairs: PairMode, runs: usize, std_bound_deg: f64) {
+    let config = config(0.3, pairs, 7);
+    let mut normalised = Vec::new();
+    for run in 0..runs {
+        let r = model_selection_run(&config, &options(), run).unwrap();
+        println!(
+            "run {run}: tilts {:+.3} {:+.3} deg, chosen {}, paper rms {:.4} mm, extended rms {:.4} max {:.4} mm, \
+             tilt errors {:+.5} {:+.5} deg (std {:.5} {:.5}), p {:.2e}",
+            r.true_tilts_deg[0],
+            r.true_tilts_deg[1],
+            r.chosen,
+            r.paper.after_mm.rms,
+            r.extended.after_mm.rms,
+            r.extended.after_mm.max,
+            r.tilt_errors_deg[0],
+            r.tilt_errors_deg[1],
+            r.tilt_std_deg[0],
+            r.tilt_std_deg[1],
+            r.p_value.unwrap_or(f64::NAN)
+        );
+        assert_eq!(r.chosen, "extended", "run {run}");
+        assert!(
+            r.extended.after_mm.rms < 0.02,
+            "run {run}: {}",
+            r.extended.after_mm.rms
+        );
+        for k in 0..2 {
+            assert!(
+                r.tilt_std_deg[k] < std_bound_deg,
+                "run {run}: std {}",
+                r.tilt_std_deg[k]
+            );
+            assert!(
+                r.tilt_errors_deg[k].abs() < 3.5 * r.tilt_std_deg[k],
+                "run {run}: tilt error {} deg, std {}",
+                r.tilt_errors_deg[k],
+                r.tilt_std_deg[k]
+            );
+            normalised.push(r.tilt_errors_deg[k] / r.tilt_std_deg[k]);
+        }
+        // The paper's parameters as well as on an untilted robot (Table I-sized errors are
+        // recovered to a few hundredths of a mm and thousandths of a degree: docs/simulation.md).
+        assert!(
+            r.extended.max_linear_error_mm < 0.2,
+            "run {run}: {}",
+            r.extended.max_linear_error_mm
+        );
+    }
+    let rms = (normalised.iter().map(|z| z * z).sum::<f64>() / normalised.len() as f64).sqrt();
+    println!(
+        "rms of the normalised tilt errors over {} tilts: {rms:.3}",
+        normalised.len()
+    );
+    assert!(
+        (0.5..1.6).contains(&rms),
+        "normalised tilt errors rms {rms}"
+    );
+}
+
+#[test]
+fn tilted_robots_are_recognised_with_all_pairs() {
+    tilted_robots_are_recognised(PairMode::All, 8, 0.008 / 3.0);
+}
+
+#[test]
+fn tilted_robots_are_recognised_with_consecutive_pairs() {
+    tilted_robots_are_recognised(PairMode::Consecutive, 12, 0.03 / 3.0);
+}
+
+/// Untilted robots: `auto` keeps the paper's model in at least 90 % of the campaigns.
+fn untilted_robots_keep_the_paper_model(pairs: PairMode, runs: usize) {
+    let config = config(0.0, pairs, 11);
+    let mut kept = 0;
+    for run in 0..runs {
+        let r = model_selection_run(&config, &options(), run).unwrap();
+        if r.chosen == "paper" {
+            kept += 1;
+        } else {
+            println!("run {run}: extended chosen, p {:?}", r.p_value);
+        }
+    }
+    println!("{pairs:?}: paper kept in {kept} of {runs}");
+    assert!(kept * 10 >= runs * 9, "paper kept in {kept} of {runs}");
+}
+
+#[test]
+fn untilted_robots_keep_the_paper_model_with_consecutive_pairs() {
+    untilted_robots_keep_the_paper_model(PairMode::Consecutive, 50);
+}
+
+#[test]
+fn untilted_robots_keep_the_paper_model_with_all_pairs() {
+    untilted_robots_keep_the_paper_model(PairMode::All, 20);
+}
