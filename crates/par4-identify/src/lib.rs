@@ -95,7 +95,8 @@ mod solver;
 pub use analysis::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
     analyse_identifiability, analyse_identifiability_normal, analyse_solution,
-    analyse_solution_normal, estimate_uncertainty, f_distribution_upper_tail,
+    analyse_solution_normal, chi_square_upper_tail, estimate_uncertainty,
+    f_distribution_upper_tail,
 };
 pub use campaign::Campaign;
 pub use error::{IdentifyError, RegistrationFailure, RowFailure, Stage};
@@ -114,7 +115,7 @@ pub use pipeline::{
     InverseStage, ModelChoice, ModelKind, ModelSelection, ModelSelectionOptions, PositionDetails,
     PositionIdentification, Prediction, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, Start,
     cross_validate, f_test, fold_of, identify, identify_distances, identify_ikm, identify_inverse,
-    identify_positions, point_noise_std, predict_distances, select_model,
+    identify_positions, point_noise_covariance, point_noise_std, predict_distances, select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;

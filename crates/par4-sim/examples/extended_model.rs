@@ -55,7 +55,9 @@ fn main() {
             let r = match model_selection_run(&config, &options, run) {
                 Ok(r) => r,
                 Err(e) => {
-                    eprintln!("tilt {tilt} run {run}: {e}");
+                    let cause =
+                        std::error::Error::source(&e).map_or(String::new(), |c| format!(": {c}"));
+                    eprintln!("tilt {tilt} run {run}: {e}{cause}");
                     failed += 1;
                     continue;
                 }

@@ -65,6 +65,8 @@ pub fn model_selection_json(report: &ModelReport) -> Value {
             "validation": c.validation.as_ref().map(prediction_json),
             "f_statistic": c.f_statistic.map(finite),
             "p_value": c.p_value.map(finite),
+            "wald_statistic": c.wald_statistic.map(finite),
+            "wald_p_value": c.wald_p_value.map(finite),
             "converged": c.identified.identification.report.termination.converged(),
             "chosen": c.chosen,
         })).collect::<Vec<_>>(),
@@ -109,13 +111,13 @@ pub fn sections(report: &ModelReport) -> Vec<(String, String)> {
             );
             let _ = writeln!(
                 s,
-                "| model | parameters | rms after (mm) | expected from noise (mm) | cross-validated rms (mm) | validation rms (mm) | F | p | chosen |\n\
-                 | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
+                "| model | parameters | rms after (mm) | expected from noise (mm) | cross-validated rms (mm) | validation rms (mm) | F | p (F) | Wald W | p (Wald) | chosen |\n\
+                 | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
             );
             for c in &selection.candidates {
                 let _ = writeln!(
                     s,
-                    "| {} | {} | {:.4} | {} | {:.4} | {} | {} | {} | {} |",
+                    "| {} | {} | {:.4} | {} | {:.4} | {} | {} | {} | {} | {} | {} |",
                     c.model.name(),
                     c.parameters,
                     c.identified.identification.after.rms_mm,
@@ -124,6 +126,8 @@ pub fn sections(report: &ModelReport) -> Vec<(String, String)> {
                     opt(c.validation.map(|v| v.stats.rms_mm), |v| format!("{v:.4}")),
                     opt(c.f_statistic, |v| format!("{v:.3}")),
                     opt(c.p_value, |v| format!("{v:.3e}")),
+                    opt(c.wald_statistic, |v| format!("{v:.3}")),
+                    opt(c.wald_p_value, |v| format!("{v:.3e}")),
                     if c.chosen { "yes" } else { "no" }
                 );
             }

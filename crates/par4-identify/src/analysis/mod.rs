@@ -15,7 +15,7 @@ mod statistics;
 mod uncertainty;
 
 pub use identifiability::{DEFAULT_RANK_RCOND, Identifiability, NullCombination};
-pub use statistics::f_distribution_upper_tail;
+pub use statistics::{chi_square_upper_tail, f_distribution_upper_tail};
 pub use uncertainty::Uncertainty;
 
 use faer::MatRef;

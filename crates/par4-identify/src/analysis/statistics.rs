@@ -99,8 +99,78 @@ pub fn f_distribution_upper_tail(f: f64, d1: f64, d2: f64) -> f64 {
     regularized_incomplete_beta(0.5 * d2, 0.5 * d1, d2 / (d2 + d1 * f))
 }
 
+/// P(X > x) for X of the chi-square distribution with `d` degrees of freedom: the
+/// regularised upper incomplete gamma function Q(d/2, x/2) (series below a + 1, continued
+/// fraction above); 1 for x <= 0.
+pub fn chi_square_upper_tail(x: f64, d: f64) -> f64 {
+    if !(x > 0.0) {
+        return 1.0;
+    }
+    let (a, x) = (0.5 * d, 0.5 * x);
+    let front = (-x + a * x.ln() - ln_gamma(a)).exp();
+    if x < a + 1.0 {
+        let (mut term, mut sum, mut ap) = (1.0 / a, 1.0 / a, a);
+        for _ in 0..1000 {
+            ap += 1.0;
+            term *= x / ap;
+            sum += term;
+            if term.abs() < sum.abs() * 1e-16 {
+                break;
+            }
+        }
+        1.0 - sum * front
+    } else {
+        const TINY: f64 = 1e-300;
+        let mut b = x + 1.0 - a;
+        let mut c = 1.0 / TINY;
+        let mut d = 1.0 / b;
+        let mut h = d;
+        for i in 1..1000 {
+            let an = -(i as f64) * (i as f64 - a);
+            b += 2.0;
+            d = an * d + b;
+            if d.abs() < TINY {
+                d = TINY;
+            }
+            c = b + an / c;
+            if c.abs() < TINY {
+                c = TINY;
+            }
+            d = 1.0 / d;
+            let step = d * c;
+            h *= step;
+            if (step - 1.0).abs() < 1e-16 {
+                break;
+            }
+        }
+        front * h
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn chi_square_tails_with_closed_forms() {
+        // d = 2: exp(-x/2); d = 4: exp(-x/2) (1 + x/2).
+        for x in [0.01_f64, 0.5, 1.0, 2.9, 3.1, 9.21, 20.0, 60.0] {
+            let two = (-0.5 * x).exp();
+            let four = (-0.5 * x).exp() * (1.0 + 0.5 * x);
+            let (a, b) = (
+                super::chi_square_upper_tail(x, 2.0),
+                super::chi_square_upper_tail(x, 4.0),
+            );
+            assert!(
+                (a - two).abs() <= 1e-12 * two.max(1e-3),
+                "d 2, x {x}: {a} vs {two}"
+            );
+            assert!(
+                (b - four).abs() <= 1e-12 * four.max(1e-3),
+                "d 4, x {x}: {b} vs {four}"
+            );
+        }
+        assert_eq!(super::chi_square_upper_tail(0.0, 2.0), 1.0);
+    }
+
     use super::*;
 
     #[test]

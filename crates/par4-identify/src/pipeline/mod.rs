@@ -34,7 +34,7 @@ pub use model_selection::{
     select_model,
 };
 pub use options::{DistanceSolver, Formulation, IdentifyOptions, STREAMED_JACOBIAN_ENTRIES, Start};
-pub use point_noise::point_noise_std;
+pub use point_noise::{point_noise_covariance, point_noise_std};
 pub use positions::identify_positions;
 pub use result::{
     ExcludedRow, Exclusion, Identification, Identified, IkmIdentification, InverseIdentification,

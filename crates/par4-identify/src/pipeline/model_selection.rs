@@ -17,18 +17,26 @@
 //! - when the user has one, a **validation** campaign: the distances between its shots,
 //!   predicted by each fitted geometry.
 //!
-//! `auto` chooses the extended model when the F-test rejects the paper's at the significance
-//! level *and* the extended model predicts the held-out distances better (lower
-//! cross-validated rms, and lower validation rms when a validation campaign is given);
-//! otherwise it keeps the paper's. The F-test is exact for independent distances (consecutive
-//! pairs, each row in one pair); with all pairs the distances share points and are
-//! correlated, so its p-value is approximate, which is why it never decides alone.
+//! - the **Wald test** of the parameters the extended model adds: W = d^T C^-1 d, d their
+//!   estimates less their nominal values and C their covariance propagated from the points'
+//!   noise, chi^2 with as many degrees of freedom under the paper's model; right for every
+//!   pair set.
+//!
+//! `auto` chooses the extended model when the Wald test (the F-test where the Wald test
+//! cannot be formed) rejects the paper's at the significance level *and* the extended model
+//! predicts the held-out distances better (lower cross-validated rms, and lower validation rms
+//! when a validation campaign is given); otherwise it keeps the paper's. The F-test is exact
+//! for independent distances (consecutive pairs, each row in one pair); with all pairs the
+//! distances share points and are correlated, and its p-value is far too small: on 200
+//! untilted simulated robots with all pairs, deciding by the F-test and the cross-validation
+//! chose the extended model in 36 (docs/extended-model.md).
 
 use par4_model::Geometry;
 
 use super::identify;
+use super::point_noise::point_noise_covariance;
 use super::result::{Identified, ResidualStats};
-use crate::analysis::f_distribution_upper_tail;
+use crate::analysis::{chi_square_upper_tail, f_distribution_upper_tail};
 use crate::campaign::{SubCampaign, point_distance};
 use crate::problem::fkm_each;
 use crate::{Campaign, IdentifyError, IdentifyOptions, ParameterSelection, Start};
@@ -135,6 +143,12 @@ pub struct CandidateEvaluation {
     pub f_statistic: Option<f64>,
     /// Its p-value, P(F(n_e - n_p, m - n_e) > F).
     pub p_value: Option<f64>,
+    /// For the extended model: the Wald statistic of its added parameters,
+    /// W = d^T C^-1 d with d their change from the nominal and C their covariance propagated
+    /// from the points' noise ([`crate::point_noise_covariance`]).
+    pub wald_statistic: Option<f64>,
+    /// Its p-value, P(chi^2(n_e - n_p) > W).
+    pub wald_p_value: Option<f64>,
     /// Whether this candidate is the one chosen.
     pub chosen: bool,
 }
@@ -292,6 +306,8 @@ fn evaluate(
         expected_rms_mm,
         f_statistic: None,
         p_value: None,
+        wald_statistic: None,
+        wald_p_value: None,
         chosen: false,
     })
 }
@@ -350,7 +366,16 @@ pub fn select_model(
         extended.f_statistic = Some(f);
         extended.p_value = Some(p);
     }
-    let significant = test.is_some_and(|(_, p)| p < selection.significance);
+    let wald = wald_test(&paper, &extended, nominal, campaign, selection.noise_mm);
+    if let Some((w, p)) = wald {
+        extended.wald_statistic = Some(w);
+        extended.wald_p_value = Some(p);
+    }
+    // The Wald test holds for any pair set (its covariance follows the points' noise); the
+    // F-test, exact for independent distances only, decides when the Wald test cannot be
+    // formed (a row the fitted geometry cannot assemble).
+    let decisive = wald.or(test);
+    let significant = decisive.is_some_and(|(_, p)| p < selection.significance);
     let (cv_paper, cv_extended) = (
         paper.cross_validation.prediction.stats.rms_mm,
         extended.cross_validation.prediction.stats.rms_mm,
@@ -367,9 +392,11 @@ pub fn select_model(
         .termination
         .converged();
     let choose_extended = significant && predicts_better && validates_better && converged;
-    let p_text = test.map_or("no F-test (too few distances)".to_owned(), |(f, p)| {
-        format!("F = {f:.3}, p = {p:.3e}")
-    });
+    let p_text = match (wald, test) {
+        (Some((w, p)), _) => format!("Wald W = {w:.3}, p = {p:.3e}"),
+        (None, Some((f, p))) => format!("F = {f:.3}, p = {p:.3e}"),
+        (None, None) => "no test (too few distances)".to_owned(),
+    };
     let reason = if choose_extended {
         format!(
             "the extended model reduces the residual significantly ({p_text} < {}) and predicts \
@@ -414,6 +441,45 @@ pub fn select_model(
         reason,
         validation_before: validation.map(|v| predict_distances(nominal, v)),
     })
+}
+
+/// The Wald test of the parameters the extended model adds, or None when their covariance
+/// cannot be formed. The noise is `noise_mm`, or else estimated from the extended fit's
+/// residual: a distance carries noise of variance 2 sigma^2.
+fn wald_test(
+    paper: &CandidateEvaluation,
+    extended: &CandidateEvaluation,
+    nominal: &Geometry,
+    campaign: &Campaign,
+    noise_mm: Option<f64>,
+) -> Option<(f64, f64)> {
+    let found = &extended.identified.identification;
+    let paper_names = paper.identified.identification.selection.names();
+    let added: Vec<usize> = found
+        .selection
+        .names()
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| !paper_names.contains(n))
+        .map(|(c, _)| c)
+        .collect();
+    let (m, n) = (extended.residual_count, extended.parameters);
+    if added.is_empty() || m <= n {
+        return None;
+    }
+    let sigma = noise_mm.unwrap_or((extended.sum_of_squares / (2.0 * (m - n) as f64)).sqrt());
+    let covariance = point_noise_covariance(found, campaign, sigma).ok()?;
+    let (at, from) = (
+        found.selection.extract(&found.geometry),
+        found.selection.extract(nominal),
+    );
+    let d = added.len();
+    let delta = nalgebra::DVector::from_fn(d, |i, _| at[added[i]] - from[added[i]]);
+    let block = nalgebra::DMatrix::from_fn(d, d, |i, j| covariance[(added[i], added[j])]);
+    let solved = block.lu().solve(&delta)?;
+    let w = delta.dot(&solved);
+    w.is_finite()
+        .then(|| (w, chi_square_upper_tail(w, d as f64)))
 }
 
 fn validation_sentence(paper: &CandidateEvaluation, extended: &CandidateEvaluation) -> String {

@@ -34,6 +34,18 @@ pub fn point_noise_std(
     campaign: &Campaign,
     sigma_mm: f64,
 ) -> Result<Vec<f64>, IdentifyError> {
+    let covariance = point_noise_covariance(identification, campaign, sigma_mm)?;
+    Ok((0..covariance.nrows())
+        .map(|i| covariance[(i, i)].max(0.0).sqrt())
+        .collect())
+}
+
+/// The covariance of the identified parameters under the same noise (mm^2, mm rad, rad^2).
+pub fn point_noise_covariance(
+    identification: &Identification,
+    campaign: &Campaign,
+    sigma_mm: f64,
+) -> Result<DMatrix<f64>, IdentifyError> {
     let geometry = &identification.geometry;
     let selection = &identification.selection;
     let pairs = &identification.pairs;
@@ -81,6 +93,5 @@ pub fn point_noise_std(
         what: "the inverse of J^T J at the identified geometry",
     })?;
     let b = &inverse * &jta;
-    let covariance = &b * b.transpose() * (sigma_mm * sigma_mm);
-    Ok((0..n).map(|i| covariance[(i, i)].max(0.0).sqrt()).collect())
+    Ok(&b * b.transpose() * (sigma_mm * sigma_mm))
 }
