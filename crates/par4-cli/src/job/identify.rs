@@ -452,4 +452,41 @@ mod tests {
             identify::ColumnMap::positions([1, 2, 3, 4], 7, 8, 9, Some(0))
         );
     }
+
+    #[test]
+    fn the_model_keys_reach_the_typed_config_and_are_checked() {
+        let s = Scratch::new();
+        let job = s.identify(&format!("{HEAD}measurements = \"points.csv\"\n"));
+        assert_eq!(job.model, identify::ModelChoice::Paper);
+        assert_eq!(job.extended_parameters, ["tilt02", "tilt13"]);
+        assert_eq!((job.folds, job.noise_mm), (5, None));
+        assert!(job.validation.is_none());
+        let job = s.identify(&format!(
+            "{HEAD}measurements = \"points.csv\"\nmodel = \"auto\"\nfolds = 4\nnoise_mm = 0.01\n\
+             extended_parameters = [\"tilt0\", \"tilt1\", \"tilt2\", \"tilt3\", \"alpha1\"]\n\
+             validation = \"points.csv\"\n"
+        ));
+        assert_eq!(job.model, identify::ModelChoice::Auto);
+        assert_eq!((job.folds, job.noise_mm), (4, Some(0.01)));
+        assert_eq!(job.extended_parameter_names().len(), 27);
+        assert!(job.validation.is_some());
+        for (text, expected) in [
+            ("model = \"tilted\"", "unknown variant"),
+            ("folds = 1", "`folds` = 1 must be at least 2"),
+            (
+                "noise_mm = -1.0",
+                "`noise_mm` = -1 must be a finite number > 0",
+            ),
+            (
+                "extended_parameters = [\"tilt9\"]",
+                "unknown parameter `tilt9`",
+            ),
+            ("extended_parameters = [\"arm0\"]", "`arm0`"),
+            ("extended_parameters = [\"tilt02\", \"tilt2\"]", "`tilt2`"),
+            ("validation = \"missing.csv\"", "missing.csv"),
+        ] {
+            let message = s.error(&format!("{HEAD}measurements = \"points.csv\"\n{text}\n"));
+            assert!(message.contains(expected), "{text}: {message}");
+        }
+    }
 }
