@@ -125,5 +125,5 @@ fn untilted_robots_keep_the_paper_model_with_consecutive_pairs() {
 
 #[test]
 fn untilted_robots_keep_the_paper_model_with_all_pairs() {
-    untilted_robots_keep_the_paper_model(PairMode::All, 20);
+    untilted_robots_keep_the_paper_model(PairMode::All, 50);
 }
