@@ -33,6 +33,9 @@
 //! - [`identify`]: any of the three, as [`IdentifyOptions::formulation`] says, with the
 //!   outlier test of every shot ([`OutlierOptions`], `pipeline/outliers.rs`): by default the
 //!   worst shot that fails it is left out and the formulation solved again, while one fails;
+//! - [`select_model`]: the paper's parameters against the extended model (the tilts of the
+//!   motor axes, [`ParameterSelection::extended_default`]), by k-fold cross-validation over
+//!   shots, an F-test of the residual reduction and, when given, a validation campaign;
 //! - [`read_measurements`], [`read_tracker_export`], [`read_joint_log`], [`join_by_name`],
 //!   [`PairSelection`], [`read_pairs`]: the data, from many file dialects, with errors that name
 //!   the file, the line and the column, validated once into a [`Campaign`];
@@ -95,7 +98,8 @@ mod solver;
 pub use analysis::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,
     analyse_identifiability, analyse_identifiability_normal, analyse_solution,
-    analyse_solution_normal, estimate_uncertainty,
+    analyse_solution_normal, chi_square_upper_tail, estimate_uncertainty,
+    f_distribution_upper_tail,
 };
 pub use campaign::Campaign;
 pub use error::{FlaggedShot, IdentifyError, RegistrationFailure, RowFailure, Stage};
@@ -109,18 +113,20 @@ pub use io::{
     read_tracker_export,
 };
 pub use pipeline::{
-    DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, ExcludedRow,
-    Exclusion, Formulation, Identification, Identified, IdentifyOptions, IkmIdentification,
-    InverseIdentification, InverseStage, Outlier, OutlierAction, OutlierHandling, OutlierOptions,
-    PositionDetails, PositionIdentification, ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES,
-    ShotTest, Start, identify, identify_distances, identify_ikm, identify_inverse,
-    identify_positions, predict_distance_uncertainty,
+    CandidateEvaluation, CrossValidation, DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD,
+    DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification, Identified,
+    IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage, ModelChoice,
+    ModelKind, ModelSelection, ModelSelectionOptions, Outlier, OutlierAction, OutlierHandling,
+    OutlierOptions, PositionDetails, PositionIdentification, Prediction, ResidualStats, Restart,
+    STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test, fold_of, identify,
+    identify_distances, identify_ikm, identify_inverse, identify_positions, point_noise_covariance,
+    point_noise_std, predict_distance_uncertainty, predict_distances, select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;
 pub use problem::position::FRAME_PARAMETER_NAMES;
 pub use problem::{cold_poses, measured_distances};
-pub use selection::ParameterSelection;
+pub use selection::{ParameterSelection, TIED_TILT_NAMES};
 pub use solver::{
     BlockResult, BlockSparseProblem, EvaluationFailed, FactorizationCounts, LeastSquaresProblem,
     LmOptions, LmReport, LmResult, LmWorkspace, NormalEquationsProblem, NormalEquationsResult,

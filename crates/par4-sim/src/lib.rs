@@ -35,6 +35,7 @@
 
 mod config;
 mod error;
+mod extended;
 mod measure;
 pub mod plan;
 mod sampling;
@@ -49,6 +50,7 @@ pub use config::{
     ValidationConfig, ValidationTests, table1_errors, table1_true_geometry,
 };
 pub use error::SimError;
+pub use extended::{CandidateRecord, ModelSelectionRun, model_selection_run};
 pub use measure::{Stream, random_tracker_frame, run_seed, stream_rng};
 pub use sampling::{SampledPose, normalised_joint_extent, passes_selection, sample_poses};
 pub use simulate::{

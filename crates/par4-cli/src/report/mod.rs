@@ -2,6 +2,7 @@
 //! self-contained `report.html` with the same figures inline.
 
 mod figures;
+mod model;
 mod plan_figures;
 
 use std::fmt::Write as _;
@@ -16,6 +17,7 @@ use crate::run::identify::estimates;
 pub use figures::{
     correlation_heatmap, distance_errors, histogram, html_escape, shot_statistics, spectrum,
 };
+pub use model::{ModelReport, Validation, model_selection_json, validation_json};
 pub use plan_figures::{accuracy_map, poses_view, std_against_random};
 
 /// File name and SVG text of each figure of an identification report.
@@ -204,6 +206,8 @@ pub struct IdentifyReport<'a> {
     pub params_name: &'a str,
     /// The figures, as from [`identify_figures`].
     pub figures: &'a [(String, String)],
+    /// The model chosen, the model-selection table and the validation on held-out data.
+    pub model: &'a ModelReport,
 }
 
 /// The rows a formulation left out, one line each: never dropped silently.
@@ -523,6 +527,7 @@ impl IdentifyReport<'_> {
         }
         let _ = writeln!(s, "![Correlation matrix](correlation.svg)");
         sections.push(("Identifiability and correlations".to_owned(), s));
+        sections.extend(model::sections(self.model));
         sections
     }
 

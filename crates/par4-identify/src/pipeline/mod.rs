@@ -10,6 +10,10 @@
 //!   re-solves;
 //! - [`positions`]: the position formulation with the tracker frame;
 //! - [`predict`]: the uncertainty a campaign is predicted to give before it is measured;
+//! - [`model_selection`]: the paper's model against the extended one (tilted motor axes),
+//!   by cross-validation, an F-test and held-out validation data;
+//! - [`point_noise`]: standard deviations propagated from the points' noise, right for any
+//!   pair set;
 //! - [`result`]: what they return.
 //!
 //! [`identify`] dispatches on the formulation, once, for the command line and the simulation
@@ -17,18 +21,26 @@
 
 mod distances;
 mod inverse;
+mod model_selection;
 mod options;
 mod outliers;
+mod point_noise;
 mod positions;
 mod predict;
 mod result;
 
 pub use distances::identify_distances;
 pub use inverse::{identify_ikm, identify_inverse};
+pub use model_selection::{
+    CandidateEvaluation, CrossValidation, ModelChoice, ModelKind, ModelSelection,
+    ModelSelectionOptions, Prediction, cross_validate, f_test, fold_of, predict_distances,
+    select_model,
+};
 pub use options::{
     DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, Formulation,
     IdentifyOptions, OutlierHandling, OutlierOptions, STREAMED_JACOBIAN_ENTRIES, Start,
 };
+pub use point_noise::{point_noise_covariance, point_noise_std};
 pub use positions::identify_positions;
 pub use predict::predict_distance_uncertainty;
 pub use result::{
