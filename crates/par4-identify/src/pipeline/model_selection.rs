@@ -39,7 +39,10 @@ use super::result::{Identified, ResidualStats};
 use crate::analysis::{chi_square_upper_tail, f_distribution_upper_tail};
 use crate::campaign::{SubCampaign, point_distance};
 use crate::problem::fkm_each;
-use crate::{Campaign, IdentifyError, IdentifyOptions, ParameterSelection, Start};
+use crate::{
+    Campaign, IdentifyError, IdentifyOptions, OutlierHandling, OutlierOptions, ParameterSelection,
+    Start,
+};
 
 /// Which model an identification fits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -339,18 +342,29 @@ pub fn select_model(
     selection: &ModelSelectionOptions,
     validation: Option<&Campaign>,
 ) -> Result<ModelSelection, IdentifyError> {
+    // The candidates are compared on every shot: a model that is too simple makes good shots
+    // look bad (a tilted robot fitted with the paper's 22 parameters fails dozens of them), so
+    // an outlier test before the choice would judge the model by the shots it left out. The
+    // chosen model is then identified again with the job's outlier handling.
+    let compared = IdentifyOptions {
+        outliers: OutlierOptions {
+            handling: OutlierHandling::Keep,
+            ..options.outliers
+        },
+        ..options.clone()
+    };
     let paper = evaluate(
         ModelKind::Paper,
         nominal,
         campaign,
         pairs,
-        options,
+        &compared,
         selection,
         validation,
     )?;
     let extended_options = IdentifyOptions {
         selection: selection.extended.clone(),
-        ..options.clone()
+        ..compared.clone()
     };
     let mut extended = evaluate(
         ModelKind::Extended,
@@ -434,6 +448,13 @@ pub fn select_model(
     let mut candidates = vec![paper, extended];
     for c in &mut candidates {
         c.chosen = c.model == chosen;
+        if c.chosen && options.outliers.handling != OutlierHandling::Keep {
+            let with_test = IdentifyOptions {
+                selection: c.identified.identification.selection.clone(),
+                ..options.clone()
+            };
+            c.identified = identify(nominal, campaign, pairs, &with_test)?;
+        }
     }
     Ok(ModelSelection {
         candidates,

@@ -29,7 +29,7 @@ pub use verify::{PlanVerification, verify_design, verify_designs, verify_plan};
 
 use nalgebra::DMatrix;
 use par4_identify::{ParameterSelection, predict_distance_uncertainty};
-use par4_model::{Geometry, Joints, PARAMETER_COUNT, Pose, WorkspaceLimits};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose, WorkspaceLimits};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -488,15 +488,25 @@ pub fn predicted_position_std(
             let Ok(q) = model.ikm(pose) else {
                 return f64::NAN;
             };
-            let mut s = [[0.0; PARAMETER_COUNT]; 4];
-            if model.pose_sensitivity_into(pose, &q, &mut s).is_err() {
+            // Over the extended vector, so that a selection with tilts (a tied pair moves two
+            // entries at once) is as welcome as the paper's.
+            let mut s = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
+            if model
+                .pose_sensitivity_extended_into(pose, &q, &mut s)
+                .is_err()
+            {
                 return f64::NAN;
             }
             let mut variance = 0.0;
             for row in s.iter().take(3) {
-                for (a, &i) in columns.iter().enumerate() {
-                    for (b, &j) in columns.iter().enumerate() {
-                        variance += row[i] * covariance[a][b] * row[j];
+                let along: Vec<f64> = columns
+                    .iter()
+                    .enumerate()
+                    .map(|(a, &i)| row[i] + selection.tied_index(a).map_or(0.0, |t| row[t]))
+                    .collect();
+                for (a, &sa) in along.iter().enumerate() {
+                    for (b, &sb) in along.iter().enumerate() {
+                        variance += sa * covariance[a][b] * sb;
                     }
                 }
             }
