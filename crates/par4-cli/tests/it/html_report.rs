@@ -222,8 +222,8 @@ fn the_identification_report_renders_in_chromium_with_its_figures() {
     }
     let figures = html.matches("<figure>").count();
     assert_eq!(
-        figures, 4,
-        "distance errors, histogram, spectrum, correlations"
+        figures, 6,
+        "distance errors, histogram, spectrum, correlations, accuracy map, shot statistics"
     );
     assert_eq!(
         dom.matches("<figure><svg").count(),
