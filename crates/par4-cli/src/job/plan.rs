@@ -24,14 +24,13 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use par4_identify::{CsvFormat, ParameterSelection, read_measurements};
-use par4_model::{Geometry, PARAMETER_NAMES};
+use par4_identify::{CsvFormat, read_measurements};
 use par4_sim::PairMode;
 use par4_sim::plan::{Criterion, PlanConfig, PlanPrior};
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::settings::select_parameters;
+use super::settings::{nominal_geometry, parameter_selection};
 use super::source::Located;
 
 #[derive(Deserialize)]
@@ -150,29 +149,8 @@ impl TryFrom<Located<'_, RawPlanJob>> for PlanJob {
                     )
                 })
         };
-        let nominal_path = raw
-            .nominal
-            .as_ref()
-            .map(|p| source.existing_file(p, "nominal"))
-            .transpose()?;
-        let nominal = match &nominal_path {
-            Some(path) => {
-                Geometry::load(path).with_context(|| format!("{}: `nominal`", source.label))?
-            }
-            None => Geometry::par4_nominal(),
-        };
-        let selection = match &raw.parameters {
-            Some(list) => {
-                let indices = select_parameters(list, source)?;
-                ParameterSelection::from_names(
-                    &indices
-                        .iter()
-                        .map(|&i| PARAMETER_NAMES[i])
-                        .collect::<Vec<_>>(),
-                )?
-            }
-            None => ParameterSelection::paper_default(),
-        };
+        let (nominal_path, nominal) = nominal_geometry(raw.nominal.as_ref(), source)?;
+        let selection = parameter_selection(raw.parameters.as_ref(), source)?;
         let existing_path = raw
             .existing
             .as_ref()

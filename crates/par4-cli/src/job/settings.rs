@@ -4,7 +4,11 @@
 
 use std::ops::Range;
 
-use par4_model::{PARAMETER_COUNT, PARAMETER_NAMES, parameter_index};
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use par4_identify::ParameterSelection;
+use par4_model::{Geometry, PARAMETER_COUNT, PARAMETER_NAMES, parameter_index};
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -187,6 +191,43 @@ impl TryFrom<Located<'_, RawSolver>> for SolverSettings {
             max_iterations,
         })
     }
+}
+
+/// The `nominal` key of a job: its path, and the geometry it names (the paper's nominal when
+/// the key is absent).
+pub(super) fn nominal_geometry(
+    nominal: Option<&Spanned<String>>,
+    source: &Source,
+) -> anyhow::Result<(Option<PathBuf>, Geometry)> {
+    let path = nominal
+        .map(|p| source.existing_file(p, "nominal"))
+        .transpose()?;
+    let geometry = match &path {
+        Some(path) => {
+            Geometry::load(path).with_context(|| format!("{}: `nominal`", source.label))?
+        }
+        None => Geometry::par4_nominal(),
+    };
+    Ok((path, geometry))
+}
+
+/// The `parameters` key of a job as a selection (the paper's 22 when the key is absent).
+pub(super) fn parameter_selection(
+    parameters: Option<&Spanned<Vec<Spanned<String>>>>,
+    source: &Source,
+) -> anyhow::Result<ParameterSelection> {
+    Ok(match parameters {
+        Some(list) => {
+            let indices = select_parameters(list, source)?;
+            ParameterSelection::from_names(
+                &indices
+                    .iter()
+                    .map(|&i| PARAMETER_NAMES[i])
+                    .collect::<Vec<_>>(),
+            )?
+        }
+        None => ParameterSelection::paper_default(),
+    })
 }
 
 #[cfg(test)]

@@ -34,8 +34,8 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use par4_identify::{Formulation, IdentifyOptions, LmOptions, ParameterSelection};
-use par4_model::{Geometry, PARAMETER_NAMES};
+use par4_identify::{Formulation, IdentifyOptions, LmOptions};
+use par4_model::Geometry;
 use par4_sim::{
     NoiseModel, PairMode, PoseSelection, RandomErrors, SimulationConfig, TrueGeometry,
     ValidationConfig,
@@ -44,7 +44,8 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::settings::{
-    RawOutliers, RawSolver, RawStart, SolverSettings, outlier_options, select_parameters,
+    RawOutliers, RawSolver, RawStart, SolverSettings, nominal_geometry, outlier_options,
+    parameter_selection,
 };
 use super::source::Located;
 
@@ -225,29 +226,8 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
         };
         let runs = count(&raw.runs, "runs", 200)? as usize;
         let seed = count(&raw.seed, "seed", 1)?;
-        let nominal_path = raw
-            .nominal
-            .as_ref()
-            .map(|p| source.existing_file(p, "nominal"))
-            .transpose()?;
-        let nominal = match &nominal_path {
-            Some(path) => {
-                Geometry::load(path).with_context(|| format!("{}: `nominal`", source.label))?
-            }
-            None => Geometry::par4_nominal(),
-        };
-        let selection = match &raw.parameters {
-            Some(list) => {
-                let indices = select_parameters(list, source)?;
-                ParameterSelection::from_names(
-                    &indices
-                        .iter()
-                        .map(|&i| PARAMETER_NAMES[i])
-                        .collect::<Vec<_>>(),
-                )?
-            }
-            None => ParameterSelection::paper_default(),
-        };
+        let (nominal_path, nominal) = nominal_geometry(raw.nominal.as_ref(), source)?;
+        let selection = parameter_selection(raw.parameters.as_ref(), source)?;
         let solver = SolverSettings::try_from(Located {
             raw: raw.solver,
             source,

@@ -240,18 +240,15 @@ pub(crate) fn analyse_solution_normal_propagated(
     geometry: &Geometry,
     rcond: f64,
 ) -> (Identifiability, Uncertainty) {
-    let n = jtj.ncols();
-    let svd = normal_svd(jtj, residual_count);
-    (
-        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
-        uncertainty_sandwich(
-            svd.as_ref(),
-            n,
-            sum_of_squares,
-            residual_count.saturating_sub(n),
-            noise,
-            rcond,
-        ),
+    analyse_information_propagated(
+        jtj,
+        residual_count,
+        sum_of_squares,
+        residual_count.saturating_sub(jtj.ncols()),
+        noise,
+        columns,
+        geometry,
+        rcond,
     )
 }
 
