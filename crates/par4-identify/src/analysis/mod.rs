@@ -282,21 +282,28 @@ pub(crate) fn analyse_information_propagated(
 
 /// The sandwich covariance predicted for a known point noise `point_sigma` (mm per
 /// coordinate), from the normal equations `J^T J` of an m-row Jacobian and the coupling of
-/// the point noise.
-pub(crate) fn predict_uncertainty(
+/// the point noise, with the identifiability of the same spectrum, so that a caller can refuse
+/// a selection the distances cannot see rather than report the pseudo-inverse's std.
+pub(crate) fn predict_analysis(
     jtj: MatRef<'_, f64>,
     residual_count: usize,
     noise: &PointNoise,
     point_sigma: f64,
+    columns: &[ColumnInfo],
+    geometry: &Geometry,
     rcond: f64,
-) -> Uncertainty {
+) -> (Identifiability, Uncertainty) {
     let n = jtj.ncols();
-    uncertainty_predicted(
-        normal_svd(jtj, residual_count).as_ref(),
-        n,
-        residual_count.saturating_sub(n),
-        noise,
-        point_sigma,
-        rcond,
+    let svd = normal_svd(jtj, residual_count);
+    (
+        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        uncertainty_predicted(
+            svd.as_ref(),
+            n,
+            residual_count.saturating_sub(n),
+            noise,
+            point_sigma,
+            rcond,
+        ),
     )
 }

@@ -488,7 +488,11 @@ fn wald_test(
     if added.is_empty() || m <= n {
         return None;
     }
-    let sigma = noise_mm.unwrap_or((extended.sum_of_squares / (2.0 * (m - n) as f64)).sqrt());
+    // Without a given noise, the one the extended fit's residuals imply, as its reported
+    // uncertainty estimates it for its pair set.
+    let sigma = noise_mm
+        .or(found.uncertainty.point_noise_mm)
+        .unwrap_or((extended.sum_of_squares / (2.0 * (m - n) as f64)).sqrt());
     let covariance = point_noise_covariance(found, campaign, sigma).ok()?;
     let (at, from) = (
         found.selection.extract(&found.geometry),

@@ -1,43 +1,41 @@
-//! The standard deviations of a distance identification from the noise of the measured
-//! points, for any pair set.
+//! The standard deviations of a distance identification for a point noise the user knows, for
+//! any pair set.
 //!
-//! `Uncertainty` takes the distance residuals as independent with one variance, which holds
-//! for consecutive pairs (each point in one pair) but not for all pairs: there the 7140
-//! distances of 120 points share their points' noise, and sigma^2 (J^T J)^-1 is several
-//! times too small. Propagating the points' noise instead: with independent noise of sigma
-//! per coordinate on every point, the measured distance of pair k moves by
-//! u_k . (e_a - e_b) (u_k the unit vector between the two points), so the residuals have the
-//! covariance sigma^2 A A^T with row k of A holding u_k at point a and -u_k at point b, and the
-//! least-squares estimate K = K0 - (J^T J)^-1 J^T r has
+//! The identification's own `uncertainty` is already the sandwich of `analysis/uncertainty.rs`,
+//! with the point noise estimated from its residuals. These functions give the same sandwich
+//! for a given noise `sigma_mm` per coordinate (the tracker's specification, or the noise of a
+//! simulation), by the same code (`predict.rs`): the distance problem rebuilt at the
+//! identified geometry from the poses the identification tracked, its Jacobian, and the
+//! coupling of the points' noise of `problem/point_noise.rs`. With independent noise of sigma
+//! per coordinate on every point, the measured distance of pair k moves by u_k . (e_a - e_b),
+//! so the residuals have the covariance sigma^2 G G^T and the estimate has
 //!
-//! Cov(K) = sigma^2 (J^T J)^-1 (J^T A)(J^T A)^T (J^T J)^-1.
+//! Cov(K) = sigma^2 (J^T J)^-1 J^T G G^T J (J^T J)^-1.
 //!
-//! For consecutive pairs A A^T = 2 I and this is 2 sigma^2 (J^T J)^-1, the usual formula with
+//! For consecutive pairs G G^T = 2 I and this is 2 sigma^2 (J^T J)^-1, the usual formula with
 //! the distance variance 2 sigma^2.
 
-use faer::Mat;
 use nalgebra::DMatrix;
 
-use crate::problem::cold_poses;
-use crate::problem::distance::DistanceProblem;
-use crate::solver::LeastSquaresProblem;
+use super::predict::distance_sandwich;
+use crate::analysis::Uncertainty;
+use crate::campaign::SubCampaign;
 use crate::{Campaign, Identification, IdentifyError, Stage};
 
 /// The standard deviation of each identified parameter (mm, rad; in the order of
 /// `identification.selection`) when every measured point carries independent noise of
 /// `sigma_mm` per coordinate, linearised at the identified geometry.
 ///
-/// Errors when a row cannot be assembled by the identified geometry, or when J^T J there is
-/// singular (a parameter the distances cannot see has no finite std).
+/// Errors when the identification's poses are not those of `campaign`'s rows, when a row
+/// cannot be followed at the identified geometry, or when the selection is rank deficient
+/// there (a parameter the distances cannot see has no finite std: the error names the
+/// combination).
 pub fn point_noise_std(
     identification: &Identification,
     campaign: &Campaign,
     sigma_mm: f64,
 ) -> Result<Vec<f64>, IdentifyError> {
-    let covariance = point_noise_covariance(identification, campaign, sigma_mm)?;
-    Ok((0..covariance.nrows())
-        .map(|i| covariance[(i, i)].max(0.0).sqrt())
-        .collect())
+    Ok(point_noise_uncertainty(identification, campaign, sigma_mm)?.std)
 }
 
 /// The covariance of the identified parameters under the same noise (mm^2, mm rad, rad^2).
@@ -46,52 +44,48 @@ pub fn point_noise_covariance(
     campaign: &Campaign,
     sigma_mm: f64,
 ) -> Result<DMatrix<f64>, IdentifyError> {
-    let geometry = &identification.geometry;
-    let selection = &identification.selection;
-    let pairs = &identification.pairs;
-    let poses = cold_poses(geometry, campaign)?;
-    let positions: Vec<[f64; 3]> = poses.iter().map(|p| p.position()).collect();
-    let mut problem = DistanceProblem::new(geometry, selection, campaign, poses, pairs);
-    let x = selection.extract(geometry);
-    let (m, n) = (pairs.len(), x.len());
-    let mut residuals = vec![0.0; m];
-    let mut jacobian = Mat::<f64>::zeros(m, n);
-    let failed = || IdentifyError::NotEvaluable {
-        stage: Stage::Distances,
-        what: "the distance Jacobian at the identified geometry",
-    };
-    problem
-        .residuals(&x, &mut residuals)
-        .map_err(|_| failed())?;
-    problem
-        .jacobian(&x, jacobian.as_mut())
-        .map_err(|_| failed())?;
-    let normal = DMatrix::from_fn(n, n, |a, b| {
-        (0..m)
-            .map(|k| jacobian[(k, a)] * jacobian[(k, b)])
-            .sum::<f64>()
-    });
-    // J^T A: per point, 3 columns.
-    let mut jta = DMatrix::<f64>::zeros(n, 3 * campaign.len());
-    for (k, &(a, b)) in pairs.iter().enumerate() {
-        let (pa, pb) = (positions[a], positions[b]);
-        let d = crate::campaign::point_distance(pa, pb);
-        if !(d > 0.0) {
-            continue;
-        }
-        for c in 0..3 {
-            let u = (pa[c] - pb[c]) / d;
-            for p in 0..n {
-                let v = jacobian[(k, p)] * u;
-                jta[(p, 3 * a + c)] += v;
-                jta[(p, 3 * b + c)] -= v;
-            }
-        }
+    let uncertainty = point_noise_uncertainty(identification, campaign, sigma_mm)?;
+    let n = uncertainty.std.len();
+    Ok(DMatrix::from_fn(n, n, |i, j| uncertainty.covariance[i][j]))
+}
+
+/// The sandwich for noise `sigma_mm`, over the rows the identification used, started from the
+/// poses it tracked: a cold FKM of the identified geometry could land a row in another
+/// assembly mode, or miss it, where the identification followed it.
+fn point_noise_uncertainty(
+    identification: &Identification,
+    campaign: &Campaign,
+    sigma_mm: f64,
+) -> Result<Uncertainty, IdentifyError> {
+    if identification.poses.len() != campaign.len() {
+        return Err(IdentifyError::NotEvaluable {
+            stage: Stage::Solution,
+            what: "the point noise of an identification whose poses are not one per row of this campaign",
+        });
     }
-    let inverse = normal.try_inverse().ok_or(IdentifyError::NotEvaluable {
-        stage: Stage::Distances,
-        what: "the inverse of J^T J at the identified geometry",
-    })?;
-    let b = &inverse * &jta;
-    Ok(&b * b.transpose() * (sigma_mm * sigma_mm))
+    // Rows left out (NaN poses) are in no pair of the identification.
+    let rows: Vec<usize> = (0..campaign.len())
+        .filter(|&k| {
+            identification.poses[k]
+                .to_array()
+                .iter()
+                .all(|v| v.is_finite())
+        })
+        .collect();
+    let sub = SubCampaign::of(campaign, &rows, &identification.pairs);
+    sub.campaign
+        .check_pairs(&sub.pairs, identification.selection.len())?;
+    let poses = rows.iter().map(|&k| identification.poses[k]).collect();
+    let (identifiability, uncertainty) = distance_sandwich(
+        &identification.geometry,
+        &identification.selection,
+        &sub.campaign,
+        poses,
+        &sub.pairs,
+        sigma_mm,
+        Stage::Solution,
+        "the distance Jacobian at the identified geometry",
+    )?;
+    identifiability.refuse_unless(false)?;
+    Ok(uncertainty)
 }

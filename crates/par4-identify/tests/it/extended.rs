@@ -315,3 +315,40 @@ fn free_tilts_are_named_when_the_selection_is_rank_deficient() {
     assert!(message.contains("rotation about z0"), "{message}");
     assert!(message.contains("translation along z0"), "{message}");
 }
+
+/// The std for a known noise (`point_noise_std`, which the model selection's Wald test uses)
+/// and the std the identification reports (the same sandwich at the noise its residuals imply)
+/// are one computation: at the reported noise they agree to rounding, dense and streamed, for
+/// all pairs and for consecutive pairs.
+#[test]
+fn the_std_for_a_known_noise_is_the_reported_one_rescaled() {
+    let (nominal, _, campaign) = tilt_campaign();
+    for pairs in [PairSelection::All, PairSelection::Consecutive] {
+        let pairs = pairs.pairs(campaign.len()).unwrap();
+        for distance_solver in [
+            par4_identify::DistanceSolver::Dense,
+            par4_identify::DistanceSolver::Streamed,
+        ] {
+            let options = IdentifyOptions {
+                selection: ParameterSelection::extended_default(),
+                distance_solver,
+                ..IdentifyOptions::default()
+            };
+            let found = identify(&nominal, &campaign, &pairs, &options)
+                .unwrap()
+                .identification;
+            let noise = found.uncertainty.point_noise_mm.unwrap();
+            let propagated = point_noise_std(&found, &campaign, noise).unwrap();
+            let mut worst = 0.0_f64;
+            for (a, b) in propagated.iter().zip(&found.uncertainty.std) {
+                worst = worst.max((a / b - 1.0).abs());
+            }
+            println!(
+                "{} pairs, {distance_solver:?}: point noise {noise:.6} mm, largest relative \
+                 difference of the std {worst:.2e}",
+                pairs.len()
+            );
+            assert!(worst < 1e-6, "{worst}");
+        }
+    }
+}

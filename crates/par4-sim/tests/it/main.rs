@@ -6,6 +6,7 @@
 
 mod determinism;
 mod extended;
+mod extended_uncertainty;
 mod measures;
 mod outliers;
 mod plan;
