@@ -34,7 +34,7 @@ fn main() {
         "tilt_deg | auto chose extended | paper rms after (median, p95) | paper max after (median, p95) | \
          extended rms after (median, p95) | extended max after (median, p95) | cv rms paper / extended (median) | \
          tilt error rms (deg) | normalised tilt error rms | paper-parameter max errors extended (median mm, deg) | \
-         selection time (median s) | failed runs"
+         selection time (median s) | failed runs | Wald p < 0.01 / < 0.05 | mean Wald W (chi^2(2): 2) | extended chosen in runs"
     );
     for &tilt in &tilts {
         let mut config = SimulationConfig::default();
@@ -51,6 +51,8 @@ fn main() {
         let (mut cv_paper, mut cv_ext, mut seconds) = (Vec::new(), Vec::new(), Vec::new());
         let (mut tilt_sq, mut z_sq, mut tilt_n) = (0.0, 0.0, 0usize);
         let (mut lin, mut ang) = (Vec::new(), Vec::new());
+        let (mut wald_01, mut wald_05, mut wald_sum, mut wald_n) = (0, 0, 0.0, 0usize);
+        let mut chosen_runs = Vec::new();
         for run in 0..runs {
             let r = match model_selection_run(&config, &options, run) {
                 Ok(r) => r,
@@ -64,6 +66,13 @@ fn main() {
             };
             if r.chosen == "extended" {
                 chose_extended += 1;
+                chosen_runs.push(run);
+            }
+            if let (Some(w), Some(p)) = (r.wald_statistic, r.wald_p_value) {
+                wald_sum += w;
+                wald_n += 1;
+                wald_01 += usize::from(p < 0.01);
+                wald_05 += usize::from(p < 0.05);
             }
             paper_rms.push(r.paper.after_mm.rms);
             paper_max.push(r.paper.after_mm.max);
@@ -83,7 +92,7 @@ fn main() {
         let done = runs - failed;
         let q = |v: &mut Vec<f64>, p: f64| percentile(v, p / 100.0);
         println!(
-            "{tilt} | {chose_extended} of {done} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4} / {:.4} | {:.5} | {:.3} | {:.4}, {:.5} | {:.2} | {failed}",
+            "{tilt} | {chose_extended} of {done} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4} / {:.4} | {:.5} | {:.3} | {:.4}, {:.5} | {:.2} | {failed} | {wald_01} / {wald_05} of {wald_n} | {:.3} | {}",
             q(&mut paper_rms, 50.0),
             q(&mut paper_rms, 95.0),
             q(&mut paper_max, 50.0),
@@ -99,6 +108,12 @@ fn main() {
             q(&mut lin, 50.0),
             q(&mut ang, 50.0),
             q(&mut seconds, 50.0),
+            wald_sum / wald_n.max(1) as f64,
+            if chose_extended * 2 < done {
+                format!("{chosen_runs:?}")
+            } else {
+                "(most)".to_owned()
+            },
         );
     }
 }

@@ -40,6 +40,11 @@ pub struct ModelSelectionRun {
     pub extended: CandidateRecord,
     /// The F-test p-value of the extended model's reduction of the residual.
     pub p_value: Option<f64>,
+    /// The Wald statistic of the added parameters (chi^2(2) under the paper's model), which
+    /// decides with the cross-validation.
+    pub wald_statistic: Option<f64>,
+    /// Its p-value.
+    pub wald_p_value: Option<f64>,
     /// Extended model: identified minus true tilts `tilt02`, `tilt13` (deg).
     pub tilt_errors_deg: [f64; 2],
     /// Their standard deviations propagated from the tracker noise of the points (deg).
@@ -133,6 +138,8 @@ pub fn model_selection_run(
         paper,
         extended,
         p_value: extended_candidate.p_value,
+        wald_statistic: extended_candidate.wald_statistic,
+        wald_p_value: extended_candidate.wald_p_value,
         tilt_errors_deg,
         tilt_std_deg,
         selection_seconds: total_seconds,
