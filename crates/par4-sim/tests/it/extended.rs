@@ -106,15 +106,26 @@ fn tilted_robots_are_recognised_with_consecutive_pairs() {
 fn untilted_robots_keep_the_paper_model(pairs: PairMode, runs: usize) {
     let config = config(0.0, pairs, 11);
     let mut kept = 0;
+    let (mut wald_sum, mut wald_count) = (0.0, 0);
     for run in 0..runs {
         let r = model_selection_run(&config, &options(), run).unwrap();
+        // On an untilted robot the Wald statistic of the two tilts is chi^2(2): mean 2.
+        wald_sum += r.wald_statistic.unwrap();
+        wald_count += 1;
         if r.chosen == "paper" {
             kept += 1;
         } else {
             println!("run {run}: extended chosen, p {:?}", r.p_value);
         }
     }
-    println!("{pairs:?}: paper kept in {kept} of {runs}");
+    let wald_mean = wald_sum / wald_count as f64;
+    println!("{pairs:?}: paper kept in {kept} of {runs}, mean Wald statistic {wald_mean:.3}");
+    // The mean of n chi^2(2) values has std 2 / sqrt(n): 0.28 for 50 runs; a covariance too
+    // small by 20 % would put the mean at 2.5, too large by 20 % at 1.4.
+    assert!(
+        (1.3..=2.8).contains(&wald_mean),
+        "mean Wald statistic {wald_mean} over {runs} untilted campaigns"
+    );
     assert!(kept * 10 >= runs * 9, "paper kept in {kept} of {runs}");
 }
 
