@@ -105,12 +105,12 @@ pub use campaign::Campaign;
 pub use error::{FlaggedShot, IdentifyError, RegistrationFailure, RowFailure, Stage};
 pub use frame::{Registration, RigidTransform, register_points};
 pub use io::{
-    AngleUnit, ColumnMap, CsvFormat, CsvTable, CsvValue, Delimiter, Joined, JointLogFormat,
-    LengthUnit, Measurement, Measurements, NumericColumns, PairSelection,
-    REPEAT_JOINT_TOLERANCE_RAD, TrackerExportFormat, TrackerPoint, Unmatched, join_by_name,
-    join_by_name_with, parse_joint_log, parse_measurements, parse_numeric_columns, parse_pairs,
-    parse_tracker_export, read_joint_log, read_measurements, read_numeric_columns, read_pairs,
-    read_tracker_export,
+    AngleUnit, CLOSEST_SIBLING_MEDIAN, ColumnMap, CsvFormat, CsvTable, CsvValue, Delimiter, Joined,
+    JointLogFormat, LengthUnit, Measurement, Measurements, NumericColumns, PairSelection,
+    REPEAT_JOINT_TOLERANCE_RAD, REPEAT_OUTLIER_THRESHOLD, REPEAT_SCALE_FLOOR_MM, RepeatOutlier,
+    TrackerExportFormat, TrackerPoint, Unmatched, join_by_name, join_by_name_with, parse_joint_log,
+    parse_measurements, parse_numeric_columns, parse_pairs, parse_tracker_export, read_joint_log,
+    read_measurements, read_numeric_columns, read_pairs, read_tracker_export,
 };
 pub use pipeline::{
     CandidateEvaluation, CrossValidation, DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD,

@@ -9,7 +9,9 @@ use std::path::Path;
 
 use par4_model::Joints;
 
-use super::shots::{Shot, average_shots};
+use super::shots::{
+    Location, REPEAT_OUTLIER_THRESHOLD, RepeatOutlier, Shot, combine_shots, mean_joints,
+};
 use super::table::{self, AngleUnit, Column, Delimiter, Header, LengthUnit, Record};
 use crate::IdentifyError;
 
@@ -20,13 +22,14 @@ pub struct Measurement {
     pub id: Option<String>,
     /// Joint readings (rad).
     pub joints: Joints,
-    /// B'0 in the tracker frame (mm); the mean of the shots when several were averaged.
+    /// B'0 in the tracker frame (mm); for repeated shots their robust location, the mean of
+    /// the shots not far from their siblings (see [`RepeatOutlier`]).
     pub point: [f64; 3],
     /// 1-based source line of the (first) row of this measurement.
     pub line: usize,
-    /// 1, or how many repeated shots were averaged.
+    /// 1, or how many repeated shots were read (those left out of the location included).
     pub shots: usize,
-    /// Largest distance (mm) of a shot to the mean point; 0 for a single shot.
+    /// Largest distance (mm) of a shot in the location to `point`; 0 for a single shot.
     pub spread_mm: f64,
 }
 
@@ -37,6 +40,12 @@ pub struct Measurements {
     pub source: String,
     /// The measurements.
     pub rows: Vec<Measurement>,
+    /// Repeated shots far from their siblings, in row order (empty when no target was shot
+    /// more than once, or none is off).
+    pub repeat_outliers: Vec<RepeatOutlier>,
+    /// The noise estimate (mm per coordinate) repeated shots were judged by; None when no
+    /// target was shot more than once.
+    pub repeat_scale_mm: Option<f64>,
 }
 
 impl Measurements {
@@ -144,8 +153,9 @@ pub struct CsvFormat {
     pub length_unit: LengthUnit,
     /// Unit of q0..q3.
     pub angle_unit: AngleUnit,
-    /// Rows with the same id are averaged into one measurement (at the place of the first),
-    /// with the spread of the shots kept. Their joint readings must agree within
+    /// Rows with the same id are combined into one measurement (at the place of the first):
+    /// their robust location, with the shots far from their siblings flagged in
+    /// [`Measurements::repeat_outliers`] and the spread of the others kept. Their joint readings must agree within
     /// [`super::REPEAT_JOINT_TOLERANCE_RAD`], otherwise it is an error naming both lines. Rows
     /// without an id are never merged. When false, every row is a measurement of its own.
     pub average_repeated_shots: bool,
@@ -228,12 +238,19 @@ pub fn parse_measurements(
         }
         rows.push(layout.measurement(record, source, format)?);
     }
+    let mut repeat_outliers = Vec::new();
+    let mut repeat_scale_mm = None;
     if format.average_repeated_shots {
-        rows = average_repeats(rows, layout.q.each_ref().map(|c| c.index), source)?;
+        let repeats = average_repeats(rows, layout.q.each_ref().map(|c| c.index), source)?;
+        rows = repeats.rows;
+        repeat_outliers = repeats.outliers;
+        repeat_scale_mm = repeats.scale_mm;
     }
     Ok(Measurements {
         source: source.to_string(),
         rows,
+        repeat_outliers,
+        repeat_scale_mm,
     })
 }
 
@@ -359,13 +376,14 @@ impl Layout {
     }
 }
 
-/// Merges the rows sharing an id, at the place of the first one; `q_cells` are the cells of
-/// the joint readings, for the errors.
+/// Merges the rows sharing an id, at the place of the first one, with the robust location of
+/// their shots and the shots far from their siblings (see `shots.rs`); `q_cells` are the
+/// cells of the joint readings, for the errors.
 fn average_repeats(
     rows: Vec<Measurement>,
     q_cells: [usize; 4],
     source: &str,
-) -> Result<Vec<Measurement>, IdentifyError> {
+) -> Result<Repeats, IdentifyError> {
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut group_of: HashMap<&str, usize> = HashMap::new();
     for (i, row) in rows.iter().enumerate() {
@@ -380,37 +398,93 @@ fn average_repeats(
             None => groups.push(vec![i]),
         }
     }
-    let mut out = Vec::with_capacity(groups.len());
+    let shot = |i: usize| Shot {
+        line: rows[i].line,
+        joints: &rows[i].joints,
+    };
+    let mut joints = Vec::with_capacity(groups.len());
     for group in &groups {
-        let shot = |i: usize| Shot {
-            line: rows[i].line,
-            point: rows[i].point,
-            joints: &rows[i].joints,
-        };
-        let Some((&head, tail)) = group.split_first() else {
-            continue;
-        };
-        let first = &rows[head];
-        if tail.is_empty() {
-            out.push(first.clone());
-            continue;
-        }
-        let others: Vec<Shot<'_>> = tail.iter().map(|&i| shot(i)).collect();
-        let (joints, point, spread_mm) = average_shots(
-            first.id.as_deref().unwrap_or_default(),
-            &shot(head),
-            &others,
-            q_cells,
-            source,
-        )?;
-        out.push(Measurement {
-            id: first.id.clone(),
-            joints,
-            point,
-            line: first.line,
-            shots: group.len(),
-            spread_mm,
+        let head = group[0];
+        let others: Vec<Shot<'_>> = group[1..].iter().map(|&i| shot(i)).collect();
+        joints.push(if others.is_empty() {
+            rows[head].joints
+        } else {
+            mean_joints(
+                rows[head].id.as_deref().unwrap_or_default(),
+                &shot(head),
+                &others,
+                q_cells,
+                source,
+            )?
         });
     }
-    Ok(out)
+    let repeated: Vec<usize> = (0..groups.len()).filter(|&g| groups[g].len() > 1).collect();
+    let points: Vec<Vec<[f64; 3]>> = repeated
+        .iter()
+        .map(|&g| groups[g].iter().map(|&i| rows[i].point).collect())
+        .collect();
+    let targets: Vec<&[[f64; 3]]> = points.iter().map(Vec::as_slice).collect();
+    let combined = combine_shots(&targets, REPEAT_OUTLIER_THRESHOLD);
+    let mut location_of: HashMap<usize, Location> = HashMap::new();
+    for (&g, location) in repeated.iter().zip(combined.locations) {
+        let group = &groups[g];
+        let Some(location) = location else {
+            return Err(table::parse_error(
+                source,
+                rows[group[0]].line,
+                None,
+                format!(
+                    "the shots of id `{}` (lines {}) are too far apart to be averaged: their \
+                     mean or spread is not a finite number of mm",
+                    rows[group[0]].id.as_deref().unwrap_or_default(),
+                    group
+                        .iter()
+                        .map(|&i| rows[i].line.to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ));
+        };
+        location_of.insert(g, location);
+    }
+    let mut out = Vec::with_capacity(groups.len());
+    let mut outliers = Vec::new();
+    for (g, group) in groups.iter().enumerate() {
+        let first = &rows[group[0]];
+        let Some(location) = location_of.remove(&g) else {
+            out.push(first.clone());
+            continue;
+        };
+        let id = first.id.clone().unwrap_or_default();
+        outliers.extend(location.flagged.iter().map(
+            |&(shot, distance_mm, statistic, left_out)| RepeatOutlier {
+                row: out.len(),
+                id: id.clone(),
+                line: rows[group[shot]].line,
+                distance_mm,
+                statistic,
+                left_out,
+            },
+        ));
+        out.push(Measurement {
+            id: first.id.clone(),
+            joints: joints[g],
+            point: location.point,
+            line: first.line,
+            shots: group.len(),
+            spread_mm: location.spread_mm,
+        });
+    }
+    Ok(Repeats {
+        rows: out,
+        outliers,
+        scale_mm: combined.scale_mm,
+    })
+}
+
+/// The rows of a table after its repeated shots are combined.
+struct Repeats {
+    rows: Vec<Measurement>,
+    outliers: Vec<RepeatOutlier>,
+    scale_mm: Option<f64>,
 }

@@ -13,8 +13,10 @@
 //! - [`CsvTable`]: the CSV par4 writes, numbers to full precision.
 //!
 //! Inside a [`Measurements`] lengths are mm and angles radians whatever the file used. Repeated
-//! shots of one target are averaged and their spread kept, so that a suspicious target (the
-//! robot moved between shots, a bad shot) can be spotted before the identification.
+//! shots of one target are combined into a robust location: a shot far from its siblings is
+//! left out of it and listed ([`RepeatOutlier`]), and the spread of the others kept, so that a
+//! suspicious target (the robot moved between shots, a bad shot) can be spotted before the
+//! identification.
 //!
 //! Every reader cuts its file into records with the one table reader of `table.rs`. No input
 //! can make these readers panic: every problem is an [`IdentifyError`](crate::IdentifyError)
@@ -33,7 +35,10 @@ pub use measurements::{
     ColumnMap, CsvFormat, Measurement, Measurements, parse_measurements, read_measurements,
 };
 pub use pairs::{PairSelection, parse_pairs, read_pairs};
-pub use shots::REPEAT_JOINT_TOLERANCE_RAD;
+pub use shots::{
+    CLOSEST_SIBLING_MEDIAN, REPEAT_JOINT_TOLERANCE_RAD, REPEAT_OUTLIER_THRESHOLD,
+    REPEAT_SCALE_FLOOR_MM, RepeatOutlier,
+};
 pub use table::{AngleUnit, Delimiter, LengthUnit};
 pub use tracker::{
     Joined, JointLogFormat, TrackerExportFormat, TrackerPoint, Unmatched, join_by_name,

@@ -2,7 +2,7 @@
 //! SpatialAnalyzer-style export ([`TrackerExportFormat`], [`read_tracker_export`],
 //! [`parse_tracker_export`]), the joint log ([`JointLogFormat`], [`read_joint_log`],
 //! [`parse_joint_log`]) and the join ([`join_by_name`], [`join_by_name_with`], [`Unmatched`],
-//! [`Joined`]), which averages the repeated shots of a target.
+//! [`Joined`]), which combines the repeated shots of a target into their robust location.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -10,7 +10,7 @@ use std::path::Path;
 use par4_model::Joints;
 
 use super::measurements::{Measurement, Measurements};
-use super::shots::mean_and_spread;
+use super::shots::{REPEAT_OUTLIER_THRESHOLD, RepeatOutlier, combine_shots};
 use super::table::{self, AngleUnit, Column, Delimiter, Header, LengthUnit, Record, parse_error};
 use crate::IdentifyError;
 
@@ -299,7 +299,9 @@ pub fn join_by_name(
 ///
 /// The rows follow the joint log; each row's `line` is its joint-log line and `source` (used in
 /// the messages and as [`Measurements::source`]) should name both files. The shots of a target
-/// are averaged, with their spread kept. Errors: shots of one target name in different
+/// are combined into their robust location, the shots far from their siblings flagged in
+/// [`Measurements::repeat_outliers`] (see [`RepeatOutlier`]), with the spread of the others
+/// kept. Errors: shots of one target name in different
 /// collections or groups (the name would not identify one point), unmatched names under
 /// [`Unmatched::Error`], and no row left.
 pub fn join_by_name_with(
@@ -336,6 +338,7 @@ pub fn join_by_name_with(
     let mut skipped = Vec::new();
     let mut logged: HashMap<&str, usize> = HashMap::new();
     let mut rows = Vec::with_capacity(joints.len());
+    let mut row_shots: Vec<&[&TrackerPoint]> = Vec::with_capacity(joints.len());
     for (name, q, line) in joints {
         if let Some(previous) = logged.insert(name.as_str(), *line) {
             return Err(IdentifyError::DuplicateJointReading {
@@ -362,22 +365,46 @@ pub fn join_by_name_with(
                 }
             }
         };
-        let coordinates: Vec<[f64; 3]> = target_shots.iter().map(|p| p.point).collect();
-        let Some((point, spread_mm)) = mean_and_spread(&coordinates) else {
-            return Err(IdentifyError::ShotsTooFarApart {
-                path: source.to_string(),
-                target: name.clone(),
-                lines: target_shots.iter().map(|p| p.line).collect(),
-            });
-        };
+        row_shots.push(target_shots);
         rows.push(Measurement {
             id: Some(name.clone()),
             joints: *q,
-            point,
+            point: target_shots[0].point,
             line: *line,
-            shots: coordinates.len(),
-            spread_mm,
+            shots: target_shots.len(),
+            spread_mm: 0.0,
         });
+    }
+    let repeated: Vec<usize> = (0..rows.len()).filter(|&r| rows[r].shots > 1).collect();
+    let coordinates: Vec<Vec<[f64; 3]>> = repeated
+        .iter()
+        .map(|&r| row_shots[r].iter().map(|p| p.point).collect())
+        .collect();
+    let targets: Vec<&[[f64; 3]]> = coordinates.iter().map(Vec::as_slice).collect();
+    let combined = combine_shots(&targets, REPEAT_OUTLIER_THRESHOLD);
+    let mut repeat_outliers = Vec::new();
+    for (&r, location) in repeated.iter().zip(combined.locations) {
+        let target_shots = row_shots[r];
+        let row = &mut rows[r];
+        let Some(location) = location else {
+            return Err(IdentifyError::ShotsTooFarApart {
+                path: source.to_string(),
+                target: row.id.clone().unwrap_or_default(),
+                lines: target_shots.iter().map(|p| p.line).collect(),
+            });
+        };
+        row.point = location.point;
+        row.spread_mm = location.spread_mm;
+        repeat_outliers.extend(location.flagged.iter().map(
+            |&(shot, distance_mm, statistic, left_out)| RepeatOutlier {
+                row: r,
+                id: row.id.clone().unwrap_or_default(),
+                line: target_shots[shot].line,
+                distance_mm,
+                statistic,
+                left_out,
+            },
+        ));
     }
     for target in order {
         if logged.contains_key(target) {
@@ -409,6 +436,8 @@ pub fn join_by_name_with(
         measurements: Measurements {
             source: source.to_string(),
             rows,
+            repeat_outliers,
+            repeat_scale_mm: combined.scale_mm,
         },
         skipped,
     })

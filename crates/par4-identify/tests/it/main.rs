@@ -10,6 +10,7 @@
 //! - `registration`: the closed-form rigid registration of eq. 22-25;
 //! - `solver`: the Levenberg-Marquardt core on the Moré-Garbow-Hillstrom problems;
 //! - `measurements`, `fuzz_readers`: the readers on the import fixtures, bad inputs and fuzz;
+//! - `repeat_shots`: the robust location of repeated shots and the shots far from their siblings;
 //! - `module_graph`: no import circle between the crate's files or top-level modules;
 //! - `outliers`: the outlier test of `identify`: bad shots left out in every formulation,
 //!   masking, swamping, the cap, and the result of `keep` when no shot is left out;
@@ -32,6 +33,7 @@ mod module_graph;
 mod mutate;
 mod outliers;
 mod registration;
+mod repeat_shots;
 mod solver;
 mod streamed;
 mod uncertainty;
