@@ -4,6 +4,7 @@
 mod figures;
 mod model;
 mod plan_figures;
+mod repeats;
 
 use std::fmt::Write as _;
 
@@ -285,6 +286,7 @@ impl IdentifyReport<'_> {
             );
             excluded_rows(&mut s, &r.excluded);
         }
+        repeats::repeat_outlier_table(&mut s, self.data);
         sections.push(("Data".to_owned(), s));
 
         let mut s = String::new();

@@ -48,6 +48,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             "target `{name}` is in only one of the tracker export and the joint log: skipped"
         );
     }
+    super::repeats::warn_repeat_outliers(&data);
     let pairs = match &job.pairs {
         Pairs::Consecutive => PairSelection::Consecutive.pairs(data.len())?,
         Pairs::All => PairSelection::All.pairs(data.len())?,
@@ -543,6 +544,8 @@ fn summary_json(
         }),
         "repeated_targets": data.repeated_targets(),
         "max_shot_spread_mm": data.max_spread_mm(),
+        "repeat_outliers": super::repeats::repeat_outliers_json(&data),
+        "repeat_scale_mm": data.repeat_scale_mm,
     });
     if let Some(f) = frame {
         let (phi, gamma, psi) = f.frame.euler_zyx();

@@ -12,6 +12,7 @@
 
 pub mod identify;
 pub mod plan;
+pub mod repeats;
 pub mod study;
 
 use crate::exit::CliError;

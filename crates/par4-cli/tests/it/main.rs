@@ -13,4 +13,5 @@ mod numerical;
 mod outliers;
 mod plan;
 mod progress;
+mod repeat_shots;
 mod studies;
