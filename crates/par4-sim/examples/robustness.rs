@@ -38,7 +38,7 @@ fn main() {
         },
     );
     println!(
-        "| bad shots | outliers | runs | worst length error median / p95 (mm) | worst angle error median / p95 (deg) | bad shots left out | good shots left out (runs with any) |"
+        "| bad shots | outliers | runs | worst length error median / p95 (mm) | worst angle error median / p95 (deg) | bad shots left out | good shots left out (runs with any; with more than one) |"
     );
     println!("| --- | --- | --- | --- | --- | --- | --- |");
     for &percent in &percents {
@@ -79,7 +79,7 @@ fn main() {
                 .sum::<usize>()
                 .max(1);
             println!(
-                "| {percent} % | {} | {} of {runs} | {:.4} / {:.4} | {:.5} / {:.5} | {found} | {} of {good_total} ({}) |",
+                "| {percent} % | {} | {} of {runs} | {:.4} / {:.4} | {:.5} / {:.5} | {found} | {} of {good_total} ({}; {}) |",
                 format!("{handling:?}").to_lowercase(),
                 s.completed_runs,
                 p.max_linear_mm.median,
@@ -88,6 +88,10 @@ fn main() {
                 p.max_angular_deg.p95,
                 s.good_shots_excluded,
                 s.runs_with_good_shots_excluded,
+                s.per_run
+                    .iter()
+                    .filter(|r| r.good_shots_excluded > 1)
+                    .count(),
             );
             for failure in s.failed_runs.iter().take(3) {
                 eprintln!("  run {} failed: {}", failure.run, failure.message);

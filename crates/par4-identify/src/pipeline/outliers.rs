@@ -10,14 +10,19 @@
 //! towards them and make good shots look bad). The offset is divided by a robust estimate of
 //! the per-coordinate noise, from the median squared offset, and by the leverage of the shot:
 //! the offset a shot may show from the uncertainty of the identified geometry alone,
-//! S_k C S_k^T with S_k = dp/dK at its pose and C the covariance of the estimates. With
+//! S~_k C S~_k^T with S~_k the part of dp/dK at its pose that the registration does not
+//! absorb (a change of the geometry that moves every point rigidly is taken out by the
+//! registration, not seen in any offset) and C the covariance of the estimates. With
 //! consecutive pairs the distances leave the geometry uncertain in directions that move some
 //! poses (near the edges of the workspace) by ten to thirty times the noise, and without
 //! this term sound shots there fail the test. The covariance is that of the fit scaled to the
 //! robust noise estimate (a fit with bad shots in it has a sum of squares that would inflate
 //! it and hide them). On clean data with Gaussian noise the square of the statistic is then
-//! about chi-square with 3 degrees of freedom, or smaller (the registration absorbs part of
-//! the offset).
+//! about chi-square with 3 degrees of freedom, or smaller (a shot in the fit pulls the
+//! geometry towards itself). Counting the rigid part as uncertainty of every offset
+//! over-discounted most of them, the median that sets the noise estimate came out low, and
+//! the shots of little leverage were judged against too small a noise: a tail heavier than
+//! chi(3) and false alarms with consecutive pairs.
 //!
 //! Only the worst failing shot is left out at a time: a bad shot bends the geometry, which
 //! can push good shots over the threshold (swamping) until it is gone, and the solve
@@ -25,7 +30,7 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{DMatrix, Matrix3, Matrix6, SMatrix, Vector3};
 use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
 
 use super::distances::resolve_distances;
@@ -110,9 +115,9 @@ impl<'a> Leverage<'a> {
         })
     }
 
-    /// S (J^T J)^-1 S^T residual_variance at the pose of row k, in the robot frame (per unit noise
-    /// variance); zero where the sensitivity cannot be evaluated.
-    fn spread(&self, k: usize, pose: &Pose) -> Matrix3<f64> {
+    /// dp/dK at the pose of row k in the selected columns, into `out` (3 rows of n, row
+    /// after row); zeros where the sensitivity cannot be evaluated.
+    fn sensitivity_into(&self, k: usize, pose: &Pose, out: &mut [f64]) {
         let mut sensitivity = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
         let evaluated = if self.columns.iter().all(|&c| c < PARAMETER_COUNT) {
             // The 29 columns of K are cheaper than the extended 33 (no tilt derivatives).
@@ -130,27 +135,78 @@ impl<'a> Leverage<'a> {
                 .pose_sensitivity_extended_into(pose, &self.joints[k], &mut sensitivity)
                 .is_ok()
         };
-        if !evaluated {
-            return Matrix3::zeros();
-        }
         let n = self.columns.len();
-        let mut out = Matrix3::zeros();
         for a in 0..3 {
-            for b in a..3 {
-                let mut sum = 0.0;
-                for i in 0..n {
-                    let si = sensitivity[a][self.columns[i]];
-                    let row = &self.covariance[i * n..(i + 1) * n];
-                    let ci: f64 = (0..n)
-                        .map(|j| row[j] * sensitivity[b][self.columns[j]])
-                        .sum();
-                    sum += si * ci;
-                }
-                out[(a, b)] = sum;
-                out[(b, a)] = sum;
+            for (i, &c) in self.columns.iter().enumerate() {
+                let v = sensitivity[a][c];
+                out[a * n + i] = if evaluated && v.is_finite() { v } else { 0.0 };
             }
         }
-        out * self.residual_variance
+    }
+
+    /// Per row, the covariance (per unit noise variance, robot frame) of the offset the
+    /// registered model point shows from the uncertainty of the estimates and of the
+    /// registration: c S~ (J^T J)^-1 S~^T + h, with S~_k = S_k - G_k A the part of dp/dK at
+    /// row k that the rigid registration over `inliers` does not absorb (G_k = [-[p_k]x | I]
+    /// the first-order rigid motions at p_k, A = (sum G^T G)^-1 sum G^T S over the inliers)
+    /// and h = -/+ G_k (sum G^T G)^-1 G_k^T the registration's own leverage on the noise
+    /// (minus for a row in the registration, whose noise it fits in part; plus for the
+    /// others). Without the projection the geometry directions that move every point
+    /// rigidly, which distances cannot see and the registration takes out anyway, would
+    /// count as uncertainty of every offset and inflate the statistic's denominator.
+    fn spreads(&self, poses: &[Pose], inliers: &[usize]) -> Vec<Matrix3<f64>> {
+        let n = self.columns.len();
+        let rows = poses.len();
+        let mut s = vec![0.0; rows * 3 * n];
+        for k in 0..rows {
+            if poses[k].x.is_finite() {
+                self.sensitivity_into(k, &poses[k], &mut s[k * 3 * n..(k + 1) * 3 * n]);
+            }
+        }
+        let centroid = inliers.iter().fold(Vector3::zeros(), |sum, &k| {
+            sum + Vector3::from(poses[k].position())
+        }) / inliers.len().max(1) as f64;
+        let rigid = |k: usize| -> SMatrix<f64, 3, 6> {
+            let p = Vector3::from(poses[k].position()) - centroid;
+            let mut g = SMatrix::<f64, 3, 6>::zeros();
+            g.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&(-p.cross_matrix()));
+            g.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&Matrix3::identity());
+            g
+        };
+        let mut normal = Matrix6::<f64>::zeros();
+        let mut coupling = DMatrix::<f64>::zeros(6, n);
+        for &k in inliers {
+            let g = rigid(k);
+            normal += g.transpose() * g;
+            let sk = DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]);
+            coupling += g.transpose() * sk;
+        }
+        let Some(normal_inverse) = normal.try_inverse() else {
+            return vec![Matrix3::zeros(); rows];
+        };
+        let absorbed = normal_inverse * coupling;
+        let covariance = DMatrix::from_row_slice(n, n, &self.covariance);
+        let mut in_registration = vec![false; rows];
+        for &k in inliers {
+            in_registration[k] = true;
+        }
+        (0..rows)
+            .map(|k| {
+                if !poses[k].x.is_finite() {
+                    return Matrix3::zeros();
+                }
+                let g = rigid(k);
+                let unabsorbed =
+                    DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]) - g * &absorbed;
+                let spread = &unabsorbed * &covariance * unabsorbed.transpose();
+                let registration = g * normal_inverse * g.transpose();
+                let sign = if in_registration[k] { -1.0 } else { 1.0 };
+                Matrix3::from_fn(|a, b| spread[(a, b)]) * self.residual_variance
+                    + registration * sign
+            })
+            .collect()
     }
 }
 
@@ -205,15 +261,16 @@ fn evidence(
     // part the uncertainty of the geometry explains is discounted, at the poses where it is
     // large. The geometry error a bad shot causes lies in those same poorly determined
     // directions, so this also discounts what it does to the good shots.
+    let spreads = leverage.map(|l| l.spreads(poses, &inliers));
     let normalised: Vec<f64> = (0..poses.len())
         .map(|k| {
-            let Some(leverage) = leverage.filter(|_| offset_mm[k].is_finite()) else {
+            let Some(spreads) = spreads.as_ref().filter(|_| offset_mm[k].is_finite()) else {
                 return offset_mm[k];
             };
             let seen = transform.apply(poses[k].position());
             let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
             let e_robot = transform.rotation.transpose() * e;
-            let v = Matrix3::identity() + leverage.spread(k, &poses[k]);
+            let v = Matrix3::identity() + spreads[k];
             match v.cholesky() {
                 Some(factor) => e_robot.dot(&factor.solve(&e_robot)).sqrt(),
                 None => offset_mm[k],

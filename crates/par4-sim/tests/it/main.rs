@@ -10,4 +10,5 @@ mod measures;
 mod outliers;
 mod plan;
 mod sampling;
+mod shot_statistic;
 mod studies;
