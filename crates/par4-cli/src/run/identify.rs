@@ -544,7 +544,7 @@ fn summary_json(
         }),
         "repeated_targets": data.repeated_targets(),
         "max_shot_spread_mm": data.max_spread_mm(),
-        "repeat_outliers": super::repeats::repeat_outliers_json(&data),
+        "repeat_outliers": super::repeats::repeat_outliers_json(data),
         "repeat_scale_mm": data.repeat_scale_mm,
     });
     if let Some(f) = frame {
