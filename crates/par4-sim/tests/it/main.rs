@@ -11,4 +11,5 @@ mod measures;
 mod outliers;
 mod plan;
 mod sampling;
+mod shot_statistic;
 mod studies;
