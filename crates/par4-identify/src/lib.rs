@@ -33,6 +33,8 @@
 //! - [`identify`]: any of the three, as [`IdentifyOptions::formulation`] says, with the
 //!   outlier test of every shot ([`OutlierOptions`], `pipeline/outliers.rs`): by default the
 //!   worst shot that fails it is left out and the formulation solved again, while one fails;
+//!   and, in every formulation, a robust [`Loss`] (Huber, soft L1, Cauchy; [`LmOptions::loss`])
+//!   of each shot's residual block, inside the one Levenberg-Marquardt (`solver/loss.rs`);
 //! - [`select_model`]: the paper's parameters against the extended model (the tilts of the
 //!   motor axes, [`ParameterSelection::extended_default`]), by k-fold cross-validation over
 //!   shots, an F-test of the residual reduction and, when given, a validation campaign;
@@ -113,14 +115,15 @@ pub use io::{
     read_tracker_export,
 };
 pub use pipeline::{
-    CandidateEvaluation, CrossValidation, DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD,
-    DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification, Identified,
-    IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage, ModelChoice,
-    ModelKind, ModelSelection, ModelSelectionOptions, Outlier, OutlierAction, OutlierHandling,
-    OutlierOptions, PositionDetails, PositionIdentification, Prediction, ResidualStats, Restart,
-    STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test, fold_of, identify,
-    identify_distances, identify_ikm, identify_inverse, identify_positions, point_noise_covariance,
-    point_noise_std, predict_distance_uncertainty, predict_distances, select_model,
+    CandidateEvaluation, CrossValidation, DEFAULT_LOSS_SCALE_MM, DEFAULT_MAX_OUTLIER_FRACTION,
+    DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification,
+    Identified, IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage,
+    ModelChoice, ModelKind, ModelSelection, ModelSelectionOptions, Outlier, OutlierAction,
+    OutlierHandling, OutlierOptions, PositionDetails, PositionIdentification, Prediction,
+    ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test,
+    fold_of, identify, identify_distances, identify_ikm, identify_inverse, identify_positions,
+    point_noise_covariance, point_noise_std, predict_distance_uncertainty, predict_distances,
+    select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;
@@ -128,8 +131,9 @@ pub use problem::position::FRAME_PARAMETER_NAMES;
 pub use problem::{cold_poses, measured_distances};
 pub use selection::{ParameterSelection, TIED_TILT_NAMES};
 pub use solver::{
-    BlockResult, BlockSparseProblem, EvaluationFailed, FactorizationCounts, LeastSquaresProblem,
-    LmOptions, LmReport, LmResult, LmWorkspace, NormalEquationsProblem, NormalEquationsResult,
-    NormalEquationsWorkspace, Termination, levenberg_marquardt, levenberg_marquardt_block,
-    levenberg_marquardt_normal_equations, levenberg_marquardt_with_workspace,
+    BlockResult, BlockSparseProblem, Corrector, EvaluationFailed, FactorizationCounts,
+    LeastSquaresProblem, LmOptions, LmReport, LmResult, LmWorkspace, Loss, LossValue,
+    NormalEquationsProblem, NormalEquationsResult, NormalEquationsWorkspace, Termination,
+    levenberg_marquardt, levenberg_marquardt_block, levenberg_marquardt_normal_equations,
+    levenberg_marquardt_with_workspace,
 };

@@ -19,7 +19,7 @@ use crate::problem::distance_streamed::StreamedDistanceProblem;
 use crate::problem::fkm_each;
 use crate::solver::{
     LeastSquaresProblem, NormalEquationsProblem, NormalEquationsWorkspace, Termination,
-    levenberg_marquardt, levenberg_marquardt_normal_equations,
+    correct_linearisation, levenberg_marquardt, levenberg_marquardt_normal_equations,
 };
 use crate::{Campaign, ExcludedRow, Exclusion, IdentifyError, RowFailure, Stage, register_points};
 
@@ -225,9 +225,20 @@ impl<'a> Engine<'a> {
                 if !evaluated {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
                 }
+                // After a robust fit the analysis sees the solver's corrected linearisation:
+                // rows and residuals weighted by the IRLS weights rho'(s) at the solution.
+                let mut weighted_residuals = residuals.clone();
+                if !options.solver.loss.is_squared() {
+                    correct_linearisation(
+                        &options.solver.loss,
+                        1,
+                        &mut weighted_residuals,
+                        jacobian.as_mut(),
+                    );
+                }
                 let (identifiability, uncertainty) = analyse_solution_propagated(
                     jacobian.as_ref(),
-                    &residuals,
+                    &weighted_residuals,
                     &problem.point_noise(),
                     &selection.columns(),
                     &geometry,
@@ -256,10 +267,15 @@ impl<'a> Engine<'a> {
                 // The solver's last linearisation is at its result, so this is normally the
                 // memo; it also puts the poses of the solution in place.
                 let (mut jtj, mut jtr) = (Mat::<f64>::zeros(n, n), vec![0.0; n]);
-                let Ok(sum_of_squares) =
-                    problem.normal_equations(&result.x, jtj.as_mut(), &mut jtr)
-                else {
+                // With a robust loss these are the corrected (IRLS-weighted) normal
+                // equations, and the noise is estimated from the weighted residuals.
+                let Ok(cost) = problem.normal_equations(&result.x, jtj.as_mut(), &mut jtr) else {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
+                };
+                let sum_of_squares = if options.solver.loss.is_squared() {
+                    cost
+                } else {
+                    problem.weighted_sum_of_squares()
                 };
                 let (identifiability, uncertainty) = analyse_solution_normal_propagated(
                     jtj.as_ref(),

@@ -18,8 +18,8 @@ use crate::analysis::{
 use crate::problem::fkm_each;
 use crate::problem::inverse::{InverseProblem, THETA_SCAN_STEP};
 use crate::solver::{
-    BlockSparseProblem, LmOptions, LmReport, Termination, levenberg_marquardt_block,
-    reduced_information,
+    BlockSparseProblem, LmOptions, LmReport, Loss, Termination, corrected_sum_of_squares,
+    levenberg_marquardt_block, reduced_information,
 };
 use crate::{Campaign, IdentifyError, RigidTransform, Stage, register_points};
 
@@ -282,13 +282,11 @@ pub(crate) fn fit_inverse(
         })?;
     let before = ResidualStats::of(&residuals);
     let identifiability_before = if analyse {
-        let information =
-            reduced_information(&problem, &x0, &thetas, &residuals).map_err(|_| {
-                IdentifyError::NotEvaluable {
-                    stage,
-                    what: "the joint derivatives at the start",
-                }
-            })?;
+        let information = reduced_information(&problem, &x0, &thetas, &residuals, &Loss::Squared)
+            .map_err(|_| IdentifyError::NotEvaluable {
+            stage,
+            what: "the joint derivatives at the start",
+        })?;
         let identifiability = analyse_information(
             information.as_ref(),
             m,
@@ -387,12 +385,11 @@ pub(crate) fn fit_inverse(
         })?;
     let analysis = match identifiability_before {
         Some(identifiability_before) => {
-            let information =
-                reduced_information(&problem, &x, &thetas, &residuals).map_err(|_| {
-                    IdentifyError::NotEvaluable {
-                        stage: Stage::Solution,
-                        what: "the joint derivatives",
-                    }
+            let loss = options.solver.loss;
+            let information = reduced_information(&problem, &x, &thetas, &residuals, &loss)
+                .map_err(|_| IdentifyError::NotEvaluable {
+                    stage: Stage::Solution,
+                    what: "the joint derivatives",
                 })?;
             let noise = problem
                 .point_noise(&x, &thetas)
@@ -403,7 +400,7 @@ pub(crate) fn fit_inverse(
             let (identifiability_after, uncertainty) = analyse_information_propagated(
                 information.as_ref(),
                 m,
-                crate::solver::sum_of_squares(&residuals),
+                corrected_sum_of_squares(&loss, problem.rows_per_block(), &residuals),
                 m.saturating_sub(ns + used.len()),
                 &noise,
                 &columns,

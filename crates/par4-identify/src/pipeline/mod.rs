@@ -37,8 +37,9 @@ pub use model_selection::{
     select_model,
 };
 pub use options::{
-    DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, Formulation,
-    IdentifyOptions, OutlierHandling, OutlierOptions, STREAMED_JACOBIAN_ENTRIES, Start,
+    DEFAULT_LOSS_SCALE_MM, DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver,
+    Formulation, IdentifyOptions, OutlierHandling, OutlierOptions, STREAMED_JACOBIAN_ENTRIES,
+    Start,
 };
 pub use point_noise::{point_noise_covariance, point_noise_std};
 pub use positions::identify_positions;

@@ -136,6 +136,16 @@ pub struct OutlierOptions {
 /// the false-alarm rates measured on simulated clean campaigns are in `docs/robustness.md`.
 pub const DEFAULT_OUTLIER_THRESHOLD: f64 = 6.0;
 
+/// The default scale `a` of a robust loss ([`crate::Loss`]), mm: about 4 times the standard
+/// deviation of a distance residual (0.0122 mm) and 3.3 times the norm of a position residual
+/// block (0.015 mm) under the paper's tracker noise of 0.015 / sqrt(3) mm per coordinate, so
+/// that clean residuals stay in the quadratic part of rho (the fit stays nearly as efficient
+/// as least squares) while a gross error of 1 mm or more weighs as its square root (Huber,
+/// soft L1) or its logarithm (Cauchy). A fixed value rather than one estimated from a first
+/// least-squares fit: gross errors inflate every residual of that fit. A campaign with a
+/// noisier tracker should set `loss_scale_mm` to about 3 to 4 times its distance noise.
+pub const DEFAULT_LOSS_SCALE_MM: f64 = 0.05;
+
 /// The default cap on the shots left out: 20 %.
 pub const DEFAULT_MAX_OUTLIER_FRACTION: f64 = 0.2;
 

@@ -10,7 +10,7 @@ use super::{IdentifyOptions, model_distances};
 use crate::analysis::{analyse_identifiability, analyse_solution, with_frame_columns};
 use crate::problem::position::PositionProblem;
 use crate::problem::{cold_poses, measured_distances};
-use crate::solver::{LeastSquaresProblem, levenberg_marquardt};
+use crate::solver::{LeastSquaresProblem, correct_linearisation, levenberg_marquardt};
 use crate::{Campaign, IdentifyError, Stage, register_points};
 
 /// Identifies K together with the tracker frame from the measured positions.
@@ -84,9 +84,20 @@ pub fn identify_positions(
             "the identified geometry",
         ));
     }
+    // After a robust fit the analysis sees the solver's corrected linearisation: the rows
+    // and residuals weighted by the IRLS weights rho'(s) at the solution.
+    let mut weighted_residuals = residuals_after.clone();
+    if !options.solver.loss.is_squared() {
+        correct_linearisation(
+            &options.solver.loss,
+            problem.residual_block_size(),
+            &mut weighted_residuals,
+            jacobian.as_mut(),
+        );
+    }
     let (identifiability_after, mut uncertainty) = analyse_solution(
         jacobian.as_ref(),
-        &residuals_after,
+        &weighted_residuals,
         &columns,
         &geometry,
         rcond,

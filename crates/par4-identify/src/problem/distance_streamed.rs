@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use super::point_noise::{PointNoise, distance_point_noise};
 use super::tracking::ModeTracker;
 use crate::campaign::point_distance;
-use crate::solver::{CompensatedSum, EvaluationFailed, NormalEquationsProblem};
+use crate::solver::{CompensatedSum, EvaluationFailed, Loss, NormalEquationsProblem};
 use crate::{Campaign, ParameterSelection, RowFailure};
 
 /// Number of blocks the pairs are split into: enough for load balance on a few cores (blocks
@@ -144,6 +144,8 @@ struct NormalMemo {
     jtj: Vec<f64>,
     jtr: Vec<f64>,
     sum_of_squares: f64,
+    /// With a robust loss, `|r~|^2` of the corrected residuals.
+    weighted_sum_of_squares: f64,
     valid: bool,
 }
 
@@ -174,6 +176,8 @@ pub struct StreamedDistanceProblem<'a> {
     accepted_is_linearised: bool,
     last_reduction: Option<f64>,
     memo: NormalMemo,
+    /// The loss of each pair's residual (see [`NormalEquationsProblem::use_loss`]).
+    loss: Loss,
 }
 
 impl<'a> StreamedDistanceProblem<'a> {
@@ -243,14 +247,22 @@ impl<'a> StreamedDistanceProblem<'a> {
             evaluated_x: None,
             accepted_is_linearised: false,
             last_reduction: None,
+            loss: Loss::Squared,
             memo: NormalMemo {
                 x: vec![f64::NAN; n],
                 jtj: vec![0.0; n * n],
                 jtr: vec![0.0; n],
                 sum_of_squares: f64::NAN,
+                weighted_sum_of_squares: f64::NAN,
                 valid: false,
             },
         }
+    }
+
+    /// With a robust loss, the sum of squares of the corrected residuals `|r~|^2` at the
+    /// point of the last `normal_equations` call (NaN before one).
+    pub(crate) fn weighted_sum_of_squares(&self) -> f64 {
+        self.memo.weighted_sum_of_squares
     }
 
     /// The poses of the last `normal_equations` point.
@@ -339,6 +351,8 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
         let with_reduction = self.accepted_is_linearised;
         let (pairs, points) = (self.pairs, self.points);
         let (trial, accepted) = (&self.tracker.trial_poses, &self.tracker.accepted_poses);
+        let loss = self.loss;
+        let robust = !loss.is_squared();
         self.accumulators
             .par_iter_mut()
             .zip(&self.blocks)
@@ -347,6 +361,17 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                 pairs.for_each_in(block, |a, b| {
                     let measured = point_distance(points[a], points[b]);
                     let r = point_distance(trial[a].position(), trial[b].position()) - measured;
+                    if robust {
+                        let cost = loss.evaluate(r * r).rho;
+                        acc.sum_of_squares.add_product(cost, 1.0);
+                        if with_reduction {
+                            let r0 = point_distance(accepted[a].position(), accepted[b].position())
+                                - measured;
+                            acc.reduction
+                                .add_product(loss.evaluate(r0 * r0).rho - cost, 1.0);
+                        }
+                        return;
+                    }
                     acc.sum_of_squares.add_product(r, r);
                     if with_reduction {
                         // The product form of the dense solver: the residuals at the accepted
@@ -393,6 +418,8 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
             }
             let (pairs, points, transposed) = (self.pairs, self.points, &self.transposed);
             let poses = &self.tracker.accepted_poses;
+            let loss = self.loss;
+            let robust = !loss.is_squared();
             self.accumulators
                 .par_iter_mut()
                 .zip(&self.blocks)
@@ -403,7 +430,21 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                         let (pa, pb) = (poses[a].position(), poses[b].position());
                         let d = point_distance(pa, pb);
                         let r = d - point_distance(points[a], points[b]);
-                        acc.sum_of_squares.add_product(r, r);
+                        // The corrected pair: J~^T J~ = c_h g g^T and J~^T r~ = c_g g r.
+                        let (c_h, c_g) = if robust {
+                            acc.sum_of_squares
+                                .add_product(loss.evaluate(r * r).rho, 1.0);
+                            let corrector = loss.corrector(&[r]);
+                            let mut corrected = [r];
+                            corrector.correct_residuals(&mut corrected);
+                            // In the normal equations the reduction accumulator is free: it
+                            // takes the weighted sum of squares.
+                            acc.reduction.add_product(corrected[0], corrected[0]);
+                            corrector.scalar_factors(r)
+                        } else {
+                            acc.sum_of_squares.add_product(r, r);
+                            (1.0, 1.0)
+                        };
                         // Coincident points carry no information on the parameters.
                         if !(d > 0.0) {
                             return;
@@ -424,7 +465,25 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                                 + u[1] * (sa[1] - sb[1])
                                 + u[2] * (sa[2] - sb[2]);
                         }
-                        let g = &g[..n];
+                        let g = &mut g[..n];
+                        if robust {
+                            // sqrt(c_h) g is the corrected row; its gradient factor is then
+                            // c_g / sqrt(c_h) (both are 0 together when rho' underflows).
+                            let root = c_h.sqrt();
+                            let r_corrected = if root > 0.0 { c_g / root * r } else { 0.0 };
+                            for gi in g.iter_mut() {
+                                *gi *= root;
+                            }
+                            for (i, &gi) in g.iter().enumerate() {
+                                acc.jtr[i] += gi * r_corrected;
+                                let row = &mut acc.jtj[i * n + i..(i + 1) * n];
+                                for (v, &gj) in row.iter_mut().zip(&g[i..]) {
+                                    *v += gi * gj;
+                                }
+                            }
+                            return;
+                        }
+                        let g = &*g;
                         for (i, &gi) in g.iter().enumerate() {
                             acc.jtr[i] += gi * r;
                             let row = &mut acc.jtj[i * n + i..(i + 1) * n];
@@ -437,7 +496,9 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
             self.memo.jtj.fill(0.0);
             self.memo.jtr.fill(0.0);
             let mut ss = CompensatedSum::default();
+            let mut weighted = CompensatedSum::default();
             for acc in &self.accumulators {
+                weighted.merge(&acc.reduction);
                 for (m, &v) in self.memo.jtj.iter_mut().zip(&acc.jtj) {
                     *m += v;
                 }
@@ -453,6 +514,7 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
             }
             let ss = ss.value();
             self.memo.sum_of_squares = if ss.is_nan() { f64::INFINITY } else { ss };
+            self.memo.weighted_sum_of_squares = weighted.value();
             self.memo.x.copy_from_slice(x);
             self.memo.valid = true;
         }
@@ -467,5 +529,15 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
 
     fn last_reduction(&self) -> Option<f64> {
         self.last_reduction
+    }
+
+    fn use_loss(&mut self, loss: Loss) {
+        if loss != self.loss {
+            self.loss = loss;
+            // The memo and the reduction belong to the previous cost.
+            self.memo.valid = false;
+            self.accepted_is_linearised = false;
+            self.last_reduction = None;
+        }
     }
 }

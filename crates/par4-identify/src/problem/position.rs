@@ -99,6 +99,12 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         self.selection.len() + 6
     }
 
+    /// The three coordinates of a measured point are one block of a robust loss: a shot is
+    /// down-weighted as a whole, whatever the direction of its error.
+    fn residual_block_size(&self) -> usize {
+        3
+    }
+
     fn residuals(&mut self, x: &[f64], residuals: &mut [f64]) -> Result<(), EvaluationFailed> {
         let (k, frame) = self.split(x);
         let geometry = self

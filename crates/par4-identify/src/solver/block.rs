@@ -33,7 +33,8 @@ use super::factor::{
     DecompositionFailed, Route, ScaledGram, cholesky, cholesky_solve, kept_directions,
 };
 use super::lmpar::{DampedStep, DampedSystem, lm_parameter};
-use super::sums::{reduction, sum_of_squares};
+use super::loss::Loss;
+use super::sums::{compensated_dot, reduction, sum_of_squares};
 use super::{
     Backend, Core, EvaluationFailed, LmOptions, LmReport, check_shape, empty_report, solve,
 };
@@ -126,6 +127,8 @@ struct Scratch {
     /// row-major.
     rows: Vec<f64>,
     private_column: Vec<f64>,
+    /// The chunk's corrected residuals, with a robust loss.
+    corrected: Vec<f64>,
 }
 
 /// A pool of [`Scratch`] sets. A task takes a free set for the length of one chunk; chunks
@@ -143,6 +146,7 @@ impl ScratchPool {
                     Mutex::new(Scratch {
                         rows: vec![0.0; chunk_rows * n],
                         private_column: vec![0.0; chunk_rows],
+                        corrected: vec![0.0; chunk_rows],
                     })
                 })
                 .collect(),
@@ -215,6 +219,7 @@ impl Linearisation {
         private: &[f64],
         residuals: &[f64],
         project: bool,
+        loss: &Loss,
     ) -> Result<(), EvaluationFailed> {
         let context = problem.context(shared)?;
         let (n, rows) = (self.n, self.rows);
@@ -230,7 +235,7 @@ impl Linearisation {
                 let start = c * CHUNK;
                 let range = start..(start + CHUNK).min(blocks);
                 let count = range.len();
-                let r = &residuals[start * rows..(start + count) * rows];
+                let raw = &residuals[start * rows..(start + count) * rows];
                 let column = &mut scratch.private_column[..count * rows];
                 // Row-major, so that each residual's row is a contiguous slice for the updates
                 // below; the problem writes every entry.
@@ -242,6 +247,26 @@ impl Linearisation {
                     MatMut::from_row_major_slice_mut(buffer, count * rows, n),
                     column,
                 )?;
+                let r: &[f64] = if loss.is_squared() {
+                    raw
+                } else {
+                    // Triggs' correction of each block: its residuals, its rows over the
+                    // shared unknowns (row-major, so a column's entries are n apart) and its
+                    // private column.
+                    let corrected = &mut scratch.corrected[..count * rows];
+                    corrected.copy_from_slice(raw);
+                    for j in 0..count {
+                        let block = &raw[j * rows..(j + 1) * rows];
+                        let corrector = loss.corrector(block);
+                        corrector.correct_residuals(&mut corrected[j * rows..(j + 1) * rows]);
+                        let shared_rows = &mut buffer[j * rows * n..(j + 1) * rows * n];
+                        for c in 0..n {
+                            corrector.correct_column(block, &mut shared_rows[c..], n);
+                        }
+                        corrector.correct_column(block, &mut column[j * rows..(j + 1) * rows], 1);
+                    }
+                    corrected
+                };
                 let gradient = &mut chunk.sums;
                 gradient.fill(0.0);
                 for j in 0..count {
@@ -423,13 +448,14 @@ pub(crate) fn reduced_information<P: BlockSparseProblem + ?Sized>(
     shared: &[f64],
     private: &[f64],
     residuals: &[f64],
+    loss: &Loss,
 ) -> Result<Mat<f64>, EvaluationFailed> {
     let mut linearisation = Linearisation::new(
         problem.shared_count(),
         problem.block_count(),
         problem.rows_per_block(),
     );
-    linearisation.linearise(problem, shared, private, residuals, true)?;
+    linearisation.linearise(problem, shared, private, residuals, true, loss)?;
     Ok(linearisation.information)
 }
 
@@ -786,6 +812,7 @@ pub fn levenberg_marquardt_block<P: BlockSparseProblem + ?Sized>(
         refine: refine_private,
         trial_before_refinement: f64::NAN,
         accepted_ss: f64::NAN,
+        loss: options.loss,
     };
     let termination = solve(&mut core, &mut backend, options, &mut report, shared0);
     report.termination = termination;
@@ -818,6 +845,26 @@ struct Block<'a, P: ?Sized> {
     /// The sum of squares of the last trial before its refinement.
     trial_before_refinement: f64,
     accepted_ss: f64,
+    /// The loss of each block's residuals as a whole.
+    loss: Loss,
+}
+
+/// The cost of `residuals`, blocks of `rows`: the compensated sum of squares, or with a robust
+/// loss `sum_b rho(|r_b|^2)`.
+fn block_cost(loss: &Loss, rows: usize, residuals: &[f64]) -> f64 {
+    if loss.is_squared() {
+        return sum_of_squares(residuals);
+    }
+    let total = compensated_dot(
+        residuals
+            .chunks_exact(rows)
+            .map(|block| (loss.block_cost(block), 1.0)),
+    );
+    if total.is_nan() && residuals.iter().all(|v| v.is_finite()) {
+        f64::INFINITY
+    } else {
+        total
+    }
 }
 
 impl<P: BlockSparseProblem + ?Sized> Block<'_, P> {
@@ -828,6 +875,7 @@ impl<P: BlockSparseProblem + ?Sized> Block<'_, P> {
         let rows = self.rows;
         let problem = self.problem;
         let refine = self.refine;
+        let loss = self.loss;
         let blocks = self.private_trial.len();
         let evaluate_chunk = |c: usize,
                               private: &mut [f64],
@@ -836,11 +884,12 @@ impl<P: BlockSparseProblem + ?Sized> Block<'_, P> {
             let start = c * CHUNK;
             let range = start..start + private.len();
             problem.residuals(&context, range.clone(), private, residuals)?;
-            let before = sum_of_squares(residuals);
+            let before = block_cost(&loss, rows, residuals);
             if refine {
+                // Each block's refinement lowers its own |r_b|^2, hence its rho too.
                 problem.refine_private(&context, range, private, residuals);
             }
-            Ok((before, sum_of_squares(residuals)))
+            Ok((before, block_cost(&loss, rows, residuals)))
         };
         let sums: Vec<(f64, f64)> = if blocks <= CHUNK {
             vec![evaluate_chunk(
@@ -859,7 +908,7 @@ impl<P: BlockSparseProblem + ?Sized> Block<'_, P> {
         let before: f64 = sums.iter().map(|s| s.0).sum();
         // The chunk sums are compensated; the total of a few hundred of them needs no more.
         let after = if refine {
-            sum_of_squares(&self.residuals_trial)
+            block_cost(&loss, rows, &self.residuals_trial)
         } else {
             before
         };
@@ -879,7 +928,14 @@ impl<P: BlockSparseProblem + ?Sized> Backend for Block<'_, P> {
     fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool {
         if self
             .linearisation
-            .linearise(self.problem, x, &self.private, &self.residuals, false)
+            .linearise(
+                self.problem,
+                x,
+                &self.private,
+                &self.residuals,
+                false,
+                &self.loss,
+            )
             .is_err()
         {
             return false;
@@ -1005,13 +1061,23 @@ impl<P: BlockSparseProblem + ?Sized> Backend for Block<'_, P> {
     }
 
     fn reduction(&mut self, _ss: f64, _ss_trial: f64) -> f64 {
-        reduction(&self.residuals, &self.residuals_trial)
+        if self.loss.is_squared() {
+            return reduction(&self.residuals, &self.residuals_trial);
+        }
+        let loss = self.loss;
+        // Block by block, so that the differences of nearly equal costs cancel term by term.
+        compensated_dot(
+            self.residuals
+                .chunks_exact(self.rows)
+                .zip(self.residuals_trial.chunks_exact(self.rows))
+                .map(|(a, b)| (loss.block_cost(a) - loss.block_cost(b), 1.0)),
+        )
     }
 
     fn accept(&mut self) {
         std::mem::swap(&mut self.private, &mut self.private_trial);
         std::mem::swap(&mut self.residuals, &mut self.residuals_trial);
-        let after = sum_of_squares(&self.residuals);
+        let after = block_cost(&self.loss, self.rows, &self.residuals);
         if self.refine {
             let step_gain = self.accepted_ss - self.trial_before_refinement;
             let refinement_gain = self.trial_before_refinement - after;

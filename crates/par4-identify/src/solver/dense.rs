@@ -4,7 +4,8 @@ use faer::Mat;
 
 use super::factor::{Compressor, DecompositionFailed, Route, StepSolver};
 use super::lmpar::DampedStep;
-use super::sums::{reduction, sum_of_squares};
+use super::loss::{Loss, MAX_BLOCK};
+use super::sums::{compensated_dot, reduction, sum_of_squares};
 use super::{
     Backend, Core, EvaluationFailed, FactorizationCounts, LmOptions, LmReport, Termination,
     all_finite, check_shape, column_norm, empty_report, solve, step_solver_backend,
@@ -28,6 +29,13 @@ pub trait LeastSquaresProblem {
         x: &[f64],
         jacobian: faer::MatMut<'_, f64>,
     ) -> Result<(), EvaluationFailed>;
+    /// Residuals per block of the robust loss ([`LmOptions::loss`]): consecutive residuals
+    /// `b * size .. (b + 1) * size` form block `b`, whose squared norm the loss sees as a whole
+    /// (for example the three coordinates of one measured point). Must divide the residual
+    /// count. Default 1.
+    fn residual_block_size(&self) -> usize {
+        1
+    }
 }
 
 /// The outcome of [`levenberg_marquardt`].
@@ -52,6 +60,11 @@ pub struct LmWorkspace {
     jacobian: Mat<f64>,
     compressor: Compressor,
     solver: StepSolver,
+    /// Only with a robust loss: the corrected residuals of the last linearisation, and the
+    /// cost `rho` of each block at the accepted and at the trial point.
+    corrected: Vec<f64>,
+    block_cost: Vec<f64>,
+    block_cost_trial: Vec<f64>,
 }
 
 impl LmWorkspace {
@@ -67,6 +80,9 @@ impl LmWorkspace {
             jacobian: Mat::zeros(m, n),
             compressor: Compressor::new(m, n),
             solver: StepSolver::new(n),
+            corrected: Vec::new(),
+            block_cost: Vec::new(),
+            block_cost_trial: Vec::new(),
         }
     }
 
@@ -120,9 +136,24 @@ pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
         *workspace = LmWorkspace::new(m, n);
     }
     workspace.core.counts = FactorizationCounts::default();
+    let block_size = problem.residual_block_size();
+    assert!(
+        block_size > 0 && block_size <= MAX_BLOCK && m % block_size == 0,
+        "the residual block size {block_size} must divide the residual count {m}"
+    );
+    if !options.loss.is_squared() {
+        workspace.corrected.resize(m, 0.0);
+        workspace.block_cost.resize(m / block_size, 0.0);
+        workspace.block_cost_trial.resize(m / block_size, 0.0);
+    }
     let mut report = empty_report(options);
     let ws = &mut *workspace;
     let mut dense = Dense {
+        loss: options.loss,
+        block_size,
+        corrected: &mut ws.corrected,
+        block_cost: &mut ws.block_cost,
+        block_cost_trial: &mut ws.block_cost_trial,
         problem,
         residuals: &mut ws.residuals,
         residuals_trial: &mut ws.residuals_trial,
@@ -145,6 +176,11 @@ pub fn levenberg_marquardt_with_workspace<P: LeastSquaresProblem + ?Sized>(
 }
 
 struct Dense<'a, P: ?Sized> {
+    loss: Loss,
+    block_size: usize,
+    corrected: &'a mut Vec<f64>,
+    block_cost: &'a mut Vec<f64>,
+    block_cost_trial: &'a mut Vec<f64>,
     problem: &'a mut P,
     residuals: &'a mut Vec<f64>,
     residuals_trial: &'a mut Vec<f64>,
@@ -156,7 +192,15 @@ struct Dense<'a, P: ?Sized> {
 impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
     fn start(&mut self, x: &[f64]) -> Result<f64, EvaluationFailed> {
         self.problem.residuals(x, self.residuals)?;
-        Ok(sum_of_squares(self.residuals))
+        if self.loss.is_squared() {
+            return Ok(sum_of_squares(self.residuals));
+        }
+        Ok(robust_cost(
+            &self.loss,
+            self.block_size,
+            self.residuals,
+            self.block_cost,
+        ))
     }
 
     fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool {
@@ -164,6 +208,15 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
         let jac_ok = self.problem.jacobian(x, self.jacobian.as_mut()).is_ok();
         if !jac_ok || !all_finite(self.jacobian.as_ref()) {
             return false;
+        }
+        if !self.loss.is_squared() {
+            self.corrected.copy_from_slice(self.residuals);
+            correct_linearisation(
+                &self.loss,
+                self.block_size,
+                self.corrected,
+                self.jacobian.as_mut(),
+            );
         }
         for (j, norm) in column_norms.iter_mut().enumerate() {
             *norm = column_norm(self.jacobian.col_as_slice(j));
@@ -177,9 +230,14 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
         rank_rcond: f64,
         gradient: &mut [f64],
     ) -> Result<Route, DecompositionFailed> {
+        let residuals = if self.loss.is_squared() {
+            &*self.residuals
+        } else {
+            &*self.corrected
+        };
         self.compressor.compress(
             self.jacobian.as_mut(),
-            self.residuals,
+            residuals,
             diag,
             rank_rcond,
             gradient,
@@ -191,14 +249,72 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
 
     fn trial(&mut self, x: &[f64], _step: &[f64]) -> Result<f64, EvaluationFailed> {
         self.problem.residuals(x, self.residuals_trial)?;
-        Ok(sum_of_squares(self.residuals_trial))
+        if self.loss.is_squared() {
+            return Ok(sum_of_squares(self.residuals_trial));
+        }
+        Ok(robust_cost(
+            &self.loss,
+            self.block_size,
+            self.residuals_trial,
+            self.block_cost_trial,
+        ))
     }
 
     fn reduction(&mut self, _ss: f64, _ss_trial: f64) -> f64 {
-        reduction(self.residuals, self.residuals_trial)
+        if self.loss.is_squared() {
+            return reduction(self.residuals, self.residuals_trial);
+        }
+        // Block by block, so that the differences of nearly equal costs cancel term by term.
+        compensated_dot(
+            self.block_cost
+                .iter()
+                .zip(self.block_cost_trial.iter())
+                .map(|(&a, &b)| (a - b, 1.0)),
+        )
     }
 
     fn accept(&mut self) {
         std::mem::swap(self.residuals, self.residuals_trial);
+        std::mem::swap(self.block_cost, self.block_cost_trial);
+    }
+}
+
+/// Triggs' correction of every block of `size` residuals: `residuals` (the uncorrected ones on
+/// entry) and the rows of `jacobian` become `r~` and `J~` (see [`Loss::corrector`]).
+pub(crate) fn correct_linearisation(
+    loss: &Loss,
+    size: usize,
+    residuals: &mut [f64],
+    mut jacobian: faer::MatMut<'_, f64>,
+) {
+    let (mut raw, mut column) = ([0.0; MAX_BLOCK], [0.0; MAX_BLOCK]);
+    for (b, block) in residuals.chunks_exact_mut(size).enumerate() {
+        let raw = &mut raw[..size];
+        raw.copy_from_slice(block);
+        let corrector = loss.corrector(raw);
+        corrector.correct_residuals(block);
+        let column = &mut column[..size];
+        for j in 0..jacobian.ncols() {
+            for (i, v) in column.iter_mut().enumerate() {
+                *v = jacobian[(b * size + i, j)];
+            }
+            corrector.correct_column(raw, column, 1);
+            for (i, &v) in column.iter().enumerate() {
+                jacobian[(b * size + i, j)] = v;
+            }
+        }
+    }
+}
+
+/// `sum_b rho(|r_b|^2)` over the blocks of `residuals`, each block's cost into `costs`.
+pub(crate) fn robust_cost(loss: &Loss, size: usize, residuals: &[f64], costs: &mut [f64]) -> f64 {
+    for (cost, block) in costs.iter_mut().zip(residuals.chunks_exact(size)) {
+        *cost = loss.block_cost(block);
+    }
+    let total = compensated_dot(costs.iter().map(|&c| (c, 1.0)));
+    if total.is_nan() && costs.iter().all(|c| c.is_finite()) {
+        f64::INFINITY
+    } else {
+        total
     }
 }

@@ -48,6 +48,7 @@ mod block;
 mod dense;
 mod factor;
 mod lmpar;
+mod loss;
 mod normal;
 mod sums;
 
@@ -57,10 +58,13 @@ use faer::MatRef;
 
 pub(crate) use block::reduced_information;
 pub use block::{BlockResult, BlockSparseProblem, levenberg_marquardt_block};
+pub(crate) use dense::correct_linearisation;
 pub use dense::{
     LeastSquaresProblem, LmResult, LmWorkspace, levenberg_marquardt,
     levenberg_marquardt_with_workspace,
 };
+pub(crate) use loss::corrected_sum_of_squares;
+pub use loss::{Corrector, Loss, LossValue};
 pub use normal::{
     NormalEquationsProblem, NormalEquationsResult, NormalEquationsWorkspace,
     levenberg_marquardt_normal_equations,
@@ -110,6 +114,11 @@ pub struct LmOptions {
     /// identifiable subspace (truncated SVD). Steps at later iterates are truncated the same way
     /// in both cases. Default false.
     pub allow_rank_deficient: bool,
+    /// The loss of every residual block (default [`Loss::Squared`]): the iteration minimises
+    /// `sum_b rho(|r_b|^2)`, and every backend linearises the corrected blocks (see [`loss`]).
+    /// Every cost the run reports (`cost_history`, the initial and final sums) is that robust
+    /// cost.
+    pub loss: Loss,
 }
 
 impl Default for LmOptions {
@@ -122,6 +131,7 @@ impl Default for LmOptions {
             step_bound: 100.0,
             rank_rcond: 1e-10,
             allow_rank_deficient: false,
+            loss: Loss::Squared,
         }
     }
 }
@@ -148,6 +158,12 @@ impl LmOptions {
             "LmOptions::rank_rcond must lie in [0, 1), got {}",
             self.rank_rcond
         );
+        if let Some(scale) = self.loss.scale() {
+            assert!(
+                scale.is_finite() && scale > 0.0,
+                "the scale of LmOptions::loss must be finite and positive, got {scale}"
+            );
+        }
     }
 }
 

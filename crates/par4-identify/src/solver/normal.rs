@@ -5,6 +5,7 @@ use faer::Mat;
 
 use super::factor::{DecompositionFailed, NormalCompressor, Route, StepSolver};
 use super::lmpar::DampedStep;
+use super::loss::Loss;
 use super::{
     Backend, Core, EvaluationFailed, FactorizationCounts, LmOptions, LmReport, all_finite,
     check_shape, empty_report, solve, step_solver_backend,
@@ -40,6 +41,14 @@ pub trait NormalEquationsProblem {
     fn last_reduction(&self) -> Option<f64> {
         None
     }
+    /// From now on, the problem evaluates the robust cost of `loss` instead of the sum of
+    /// squares: `sum_of_squares` returns `sum_b rho(|r_b|^2)` over its residual blocks,
+    /// `normal_equations` accumulates the corrected blocks `J~^T J~` and `J~^T r~` (each block
+    /// through [`Loss::corrector`]) and returns that cost, and `last_reduction` is the
+    /// difference of the two costs. [`levenberg_marquardt_normal_equations`] calls it with
+    /// [`LmOptions::loss`] before its first evaluation; [`Loss::Squared`] restores the plain
+    /// sums of squares.
+    fn use_loss(&mut self, loss: Loss);
 }
 
 /// Every buffer a normal-equations run needs: O(n^2), whatever the number of residuals.
@@ -121,6 +130,7 @@ pub fn levenberg_marquardt_normal_equations<P: NormalEquationsProblem + ?Sized>(
         *workspace = NormalEquationsWorkspace::new(m, n);
     }
     workspace.core.counts = FactorizationCounts::default();
+    problem.use_loss(options.loss);
     let mut report = empty_report(options);
     let ws = &mut *workspace;
     let mut normal = Normal {

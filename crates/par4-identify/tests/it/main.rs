@@ -11,6 +11,9 @@
 //! - `solver`: the Levenberg-Marquardt core on the Moré-Garbow-Hillstrom problems;
 //! - `measurements`, `fuzz_readers`: the readers on the import fixtures, bad inputs and fuzz;
 //! - `module_graph`: no import circle between the crate's files or top-level modules;
+//! - `losses`: the robust losses (Huber, soft L1, Cauchy) in the solver and every
+//!   formulation, their derivatives and corrected blocks against finite differences, masking
+//!   and swamping with each loss, and the standard deviations after a robust fit;
 //! - `outliers`: the outlier test of `identify`: bad shots left out in every formulation,
 //!   masking, swamping, the cap, and the result of `keep` when no shot is left out;
 //! - `common`: the campaign simulator the tests share; `mutate`: the input mutations of the
@@ -26,6 +29,7 @@ mod fuzz_readers;
 mod identification;
 mod inverse;
 mod jacobian;
+mod losses;
 mod measurements;
 mod module_graph;
 #[path = "../../../par4-model/tests/mutate/mod.rs"]
