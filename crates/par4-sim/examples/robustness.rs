@@ -8,12 +8,16 @@
 //! cargo run --release -p par4-sim --example robustness -- all 200
 //! ```
 //!
-//! Arguments: the pairs (`consecutive` or `all`), the runs per cell (default 200), and
-//! optionally the bad-shot percentages (default `0,1,3,5,10`). Random true geometries of
+//! Arguments: the pairs (`consecutive` or `all`), the runs per cell (default 200),
+//! optionally the bad-shot percentages (default `0,1,3,5,10`), and optionally the settings
+//! compared (default `keep,exclude`): each `keep` or `exclude`, with a robust loss at its
+//! default scale as `huber`, `soft_l1` or `cauchy` (with `outliers = "keep"`) or
+//! `huber+exclude`, `soft_l1+exclude`, `cauchy+exclude`, e.g.
+//! `-- all 200 0,1,3,5,10 huber,cauchy,huber+exclude,cauchy+exclude`. Random true geometries of
 //! Table-I size, a random tracker frame, 120 points near the boundary, noise 0.015/sqrt(3) mm,
 //! gross errors of 1.5 to 3 mm in random directions; seed 1.
 
-use par4_identify::{OutlierHandling, OutlierOptions};
+use par4_identify::{DEFAULT_LOSS_SCALE_MM, Loss, OutlierHandling, OutlierOptions};
 use par4_sim::{PairMode, RandomErrors, SimulationConfig, TrueGeometry, simulate};
 
 fn main() {
@@ -37,12 +41,21 @@ fn main() {
                 .collect()
         },
     );
+    let settings: Vec<(OutlierHandling, Loss)> = args.get(3).map_or_else(
+        || {
+            vec![
+                (OutlierHandling::Keep, Loss::Squared),
+                (OutlierHandling::Exclude, Loss::Squared),
+            ]
+        },
+        |list| list.split(',').map(setting).collect(),
+    );
     println!(
         "| bad shots | outliers | runs | worst length error median / p95 (mm) | worst angle error median / p95 (deg) | bad shots left out | good shots left out (runs with any) |"
     );
     println!("| --- | --- | --- | --- | --- | --- | --- |");
     for &percent in &percents {
-        for handling in [OutlierHandling::Keep, OutlierHandling::Exclude] {
+        for &(handling, loss) in &settings {
             let mut config = SimulationConfig::table1();
             config.scenario.true_geometry = TrueGeometry::Random(RandomErrors::default());
             config.scenario.plan.pairs = pairs;
@@ -52,12 +65,16 @@ fn main() {
                 handling,
                 ..OutlierOptions::default()
             };
+            config.identify.solver.loss = loss;
             config.runs = runs;
             config.seed = 1;
             let s = match simulate(&config, None) {
                 Ok(s) => s,
                 Err(e) => {
-                    println!("| {percent} % | {handling:?} | {runs} | failed: {e} | | | |");
+                    println!(
+                        "| {percent} % | {} | {runs} | failed: {e} | | | |",
+                        label(handling, loss)
+                    );
                     continue;
                 }
             };
@@ -80,7 +97,7 @@ fn main() {
                 .max(1);
             println!(
                 "| {percent} % | {} | {} of {runs} | {:.4} / {:.4} | {:.5} / {:.5} | {found} | {} of {good_total} ({}) |",
-                format!("{handling:?}").to_lowercase(),
+                label(handling, loss),
                 s.completed_runs,
                 p.max_linear_mm.median,
                 p.max_linear_mm.p95,
@@ -93,5 +110,40 @@ fn main() {
                 eprintln!("  run {} failed: {}", failure.run, failure.message);
             }
         }
+    }
+}
+
+/// One setting of the fourth argument.
+fn setting(name: &str) -> (OutlierHandling, Loss) {
+    let (loss, handling) = match name.split_once('+') {
+        Some((loss, "exclude")) => (loss, OutlierHandling::Exclude),
+        None if name == "exclude" => ("squared", OutlierHandling::Exclude),
+        None => (name, OutlierHandling::Keep),
+        Some(_) => {
+            eprintln!("a setting is `LOSS` or `LOSS+exclude`, not `{name}`");
+            std::process::exit(1);
+        }
+    };
+    let scale = DEFAULT_LOSS_SCALE_MM;
+    let loss = match loss {
+        "keep" | "squared" => Loss::Squared,
+        "huber" => Loss::Huber { scale },
+        "soft_l1" => Loss::SoftL1 { scale },
+        "cauchy" => Loss::Cauchy { scale },
+        other => {
+            eprintln!("unknown setting `{other}`");
+            std::process::exit(1);
+        }
+    };
+    (handling, loss)
+}
+
+/// The table's name of a setting: `keep`, `exclude`, `huber, keep`, `cauchy, exclude`.
+fn label(handling: OutlierHandling, loss: Loss) -> String {
+    let handling = format!("{handling:?}").to_lowercase();
+    if loss.is_squared() {
+        handling
+    } else {
+        format!("{}, {handling}", loss.name())
     }
 }

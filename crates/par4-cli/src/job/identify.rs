@@ -23,6 +23,8 @@
 //! outliers = "exclude" | "report" | "keep" # default "exclude"
 //! outlier_threshold = 6.0                  # the statistic above which a shot fails
 //! outlier_max_fraction = 0.2               # more failing shots than this: exit 2
+//! loss = "squared" | "huber" | "soft_l1" | "cauchy"  # default "squared"
+//! loss_scale_mm = 0.05                     # robust losses only: the scale a of rho
 //! model = "paper" | "extended" | "auto"    # default "paper"
 //! extended_parameters = ["tilt02", "tilt13"]  # added for "extended" and "auto" (this default)
 //! folds = 5                                # "auto": cross-validation folds
@@ -41,6 +43,7 @@ use par4_model::{Geometry, PARAMETER_NAMES};
 use serde::Deserialize;
 use toml::Spanned;
 
+use super::loss::{RawLoss, loss_option};
 use super::measurements::{Measurements, RawMeasurements};
 use super::settings::{
     RawOutliers, RawSolver, RawStart, SolverSettings, default_parameters, outlier_options,
@@ -66,6 +69,8 @@ pub(super) struct RawIdentifyJob {
     outliers: Option<RawOutliers>,
     outlier_threshold: Option<Spanned<f64>>,
     outlier_max_fraction: Option<Spanned<f64>>,
+    loss: Option<Spanned<RawLoss>>,
+    loss_scale_mm: Option<Spanned<f64>>,
     #[serde(default)]
     solver: RawSolver,
     output: Option<Spanned<String>>,
@@ -113,6 +118,8 @@ pub struct IdentifyJob {
     pub allow_rank_deficient: bool,
     /// The outlier test (`outliers`, `outlier_threshold`, `outlier_max_fraction`).
     pub outliers: identify::OutlierOptions,
+    /// The robust loss of every residual block (`loss`, `loss_scale_mm`).
+    pub loss: identify::Loss,
     /// Stopping rules of the least-squares solver (`[solver]`).
     pub solver: SolverSettings,
     /// The output folder (`output`, default: next to the job, named after its file stem).
@@ -214,6 +221,7 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             raw.outlier_max_fraction.as_ref(),
             source,
         )?;
+        let loss = loss_option(raw.loss.as_ref(), raw.loss_scale_mm.as_ref(), source)?;
         let model = match raw.model.as_ref().map(|m| *m.get_ref()) {
             None | Some(RawModel::Paper) => identify::ModelChoice::Paper,
             Some(RawModel::Extended) => identify::ModelChoice::Extended,
@@ -257,6 +265,7 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             start,
             allow_rank_deficient: raw.allow_rank_deficient,
             outliers,
+            loss,
             solver,
             output,
             model,
@@ -351,6 +360,10 @@ impl IdentifyJob {
             }
             identify::OutlierHandling::Keep => ", outliers kept untested".to_owned(),
         };
+        let outliers = match self.loss.scale() {
+            None => outliers,
+            Some(scale) => format!("{outliers}, loss {} at {scale} mm", self.loss.name()),
+        };
         let s = &self.solver;
         tracing::info!("parameters: {}", self.parameter_names().join(", "));
         let model = match self.model {
@@ -416,6 +429,54 @@ mod tests {
         ] {
             let e = s.error(&format!("{HEAD}measurements = \"points.csv\"\n{line}\n"));
             assert!(e.contains(expected), "{line}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_loss_keys_reach_the_typed_config_and_are_checked() {
+        let s = Scratch::new();
+        let base = format!("{HEAD}measurements = \"points.csv\"\n");
+        assert_eq!(s.identify(&base).loss, identify::Loss::Squared);
+        for (lines, expected) in [
+            (
+                "loss = \"huber\"",
+                identify::Loss::Huber {
+                    scale: identify::DEFAULT_LOSS_SCALE_MM,
+                },
+            ),
+            (
+                "loss = \"soft_l1\"\nloss_scale_mm = 0.02",
+                identify::Loss::SoftL1 { scale: 0.02 },
+            ),
+            (
+                "loss = \"cauchy\"\nloss_scale_mm = 0.1",
+                identify::Loss::Cauchy { scale: 0.1 },
+            ),
+            ("loss = \"squared\"", identify::Loss::Squared),
+        ] {
+            assert_eq!(
+                s.identify(&format!("{base}{lines}\n")).loss,
+                expected,
+                "{lines}"
+            );
+        }
+        for (lines, expected) in [
+            ("loss = \"tukey\"", "unknown variant `tukey`"),
+            (
+                "loss_scale_mm = 0.05",
+                "`loss_scale_mm` needs a robust `loss`",
+            ),
+            (
+                "loss = \"huber\"\nloss_scale_mm = 0.0",
+                "`loss_scale_mm` must be a finite number > 0",
+            ),
+            (
+                "loss = \"cauchy\"\nloss_scale_mm = -1.0",
+                "`loss_scale_mm` must be a finite number > 0",
+            ),
+        ] {
+            let e = s.error(&format!("{base}{lines}\n"));
+            assert!(e.contains(expected), "{lines}: {e}");
         }
     }
 

@@ -14,6 +14,7 @@
 //!
 //! - `source.rs`: the job file being read, and spans turned into `file:line:` messages;
 //! - `settings.rs`: keys shared between kinds (`[solver]`, `parameters`, `start`);
+//! - `loss.rs`: `loss` and `loss_scale_mm`, shared by identify and study jobs;
 //! - `measurements.rs`: the `measurements` key of an identify job;
 //! - `identify.rs`: `kind = "identify"`;
 //! - `study.rs`: `kind = "simulate"` and `kind = "validate"`;
@@ -30,6 +31,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 mod identify;
+mod loss;
 mod measurements;
 mod plan;
 mod settings;

@@ -11,6 +11,7 @@
 //! mode = "distances" | "ikm"             # default "distances"
 //! start = "inverse" | "nominal"          # mode "distances" only; default "inverse"
 //! outliers = "exclude" | "report" | "keep", outlier_threshold = 6.0, outlier_max_fraction = 0.2
+//! loss = "squared" | "huber" | "soft_l1" | "cauchy", loss_scale_mm = 0.05   # as in identify
 //! output = "folder"
 //! [truth]                                # default: Table I's errors
 //! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3,
@@ -43,6 +44,7 @@ use par4_sim::{
 use serde::Deserialize;
 use toml::Spanned;
 
+use super::loss::{RawLoss, loss_option};
 use super::settings::{
     RawOutliers, RawSolver, RawStart, SolverSettings, nominal_geometry, outlier_options,
     parameter_selection,
@@ -63,6 +65,8 @@ pub(super) struct RawStudyJob {
     outliers: Option<RawOutliers>,
     outlier_threshold: Option<Spanned<f64>>,
     outlier_max_fraction: Option<Spanned<f64>>,
+    loss: Option<Spanned<RawLoss>>,
+    loss_scale_mm: Option<Spanned<f64>>,
     output: Option<Spanned<String>>,
     truth: Option<RawTruth>,
     plan: Option<RawPlan>,
@@ -242,6 +246,7 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
             raw.outlier_max_fraction.as_ref(),
             source,
         )?;
+        let loss = loss_option(raw.loss.as_ref(), raw.loss_scale_mm.as_ref(), source)?;
         let identify = IdentifyOptions {
             selection: selection.clone(),
             formulation,
@@ -251,6 +256,7 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
                 xtol: solver.xtol,
                 gtol: solver.gtol,
                 max_iterations: solver.max_iterations,
+                loss,
                 ..IdentifyOptions::default().solver
             },
             start: match raw.start.as_ref().map(|s| *s.get_ref()) {

@@ -63,6 +63,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             gtol: job.solver.gtol,
             max_iterations: job.solver.max_iterations,
             allow_rank_deficient: job.allow_rank_deficient,
+            loss: job.loss,
             ..IdentifyOptions::default().solver
         },
         start: job.start,
@@ -540,6 +541,12 @@ fn summary_json(
             "threshold": job.outliers.threshold,
             "max_fraction": job.outliers.max_fraction,
             "scale_mm": result.shot_test.as_ref().map(|t| finite_or_null(t.scale_mm)),
+        }),
+        "loss": json!({
+            "kind": job.loss.name(),
+            "scale_mm": job.loss.scale(),
+            "cost": if job.loss.is_squared() { "sum of squares" } else { "sum of rho(|r|^2) over the residual blocks" },
+            "uncertainty_weights": if job.loss.is_squared() { "none (unweighted)" } else { "IRLS weights rho'(|r|^2) at the solution" },
         }),
         "repeated_targets": data.repeated_targets(),
         "max_shot_spread_mm": data.max_spread_mm(),
