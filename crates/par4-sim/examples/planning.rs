@@ -2,10 +2,12 @@
 //! plan's prior (the figures of `docs/planning.md`).
 //!
 //! `cargo run --release -p par4-sim --example planning -- criteria [RUNS]` compares the
-//! criteria for 60 poses with all pairs; `... -- table [RUNS]` prints the median and 95th
-//! percentile of the worst parameter errors for N = 30, 60, 120, consecutive and all pairs,
-//! random, boundary and planned poses (RUNS simulated robots each, default 200). Poses a true
-//! robot cannot reach inside the margins are lost, with their pairs, for every design.
+//! criteria for 60 poses with all pairs; `... -- table [RUNS] [DESIGN]` prints the median and
+//! 95th percentile of the worst parameter errors for N = 30, 60, 120, consecutive and all
+//! pairs, random, boundary and planned poses (RUNS simulated robots each, default 200; DESIGN
+//! `random`, `boundary` or `plan` prints that design's rows only). Random and boundary poses
+//! are drawn anew for every robot from the nominal, the plan is made once. Poses a true robot
+//! cannot reach inside the margins are lost, with their pairs, for every design.
 
 use std::time::Instant;
 
@@ -13,35 +15,42 @@ use par4_model::Joints;
 use par4_sim::plan::{
     Criterion, PlanConfig, plan, random_reachable_joints, verify_design, verify_designs,
 };
-use par4_sim::{PairMode, PoseSampling, PoseSelection, sample_poses};
+use par4_sim::{PairMode, PoseSampling, PoseSelection, nominal_design_joints};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// Seed of the simulated robots, other than the plans' seed.
 const VERIFY_SEED: u64 = 4242;
 
-fn boundary_joints(config: &PlanConfig, seed: u64) -> Vec<Joints> {
-    let model = config.nominal.kinematics();
+/// The paper's design: poses of the nominal with a joint in the outer 20 % of its range
+/// (the study's `design = "boundary"` draws them with the same function).
+fn boundary_joints(config: &PlanConfig, seed: u64) -> Result<Vec<Joints>, par4_sim::SimError> {
     let sampling = PoseSampling {
         limits: config.limits,
         bounds: config.bounds,
         ..PoseSampling::default()
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    sample_poses(
-        &model,
-        &model,
+    nominal_design_joints(
+        &config.nominal,
         &sampling,
         &PoseSelection::Boundary {
             outer_fraction: 0.2,
         },
         config.points,
-        &mut rng,
+        &mut ChaCha8Rng::seed_from_u64(seed),
     )
-    .expect("boundary poses")
-    .iter()
-    .map(|p| p.joints)
-    .collect()
+}
+
+/// Boundary poses drawn anew for every simulated robot.
+fn boundary_row(config: &PlanConfig, label: &str, runs: usize) {
+    let v = verify_designs(
+        config,
+        &|run| boundary_joints(config, 5000 + run as u64),
+        runs,
+        VERIFY_SEED,
+    )
+    .expect("verification");
+    print_row(label, &v);
 }
 
 /// Random reachable poses drawn anew for every simulated robot.
@@ -74,6 +83,9 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let what = args.first().map_or("criteria", String::as_str);
     let runs: usize = args.get(1).and_then(|r| r.parse().ok()).unwrap_or(200);
+    // `table RUNS DESIGN` prints the rows of one design only (random, boundary or plan).
+    let only = args.get(2).cloned();
+    let wanted = |design: &str| only.as_deref().is_none_or(|o| o == design);
     let start = Instant::now();
     match what {
         "criteria" => {
@@ -135,13 +147,15 @@ fn main() {
                         );
                         continue;
                     }
-                    random_row(&config, &format!("{points}, {name}, random"), runs);
-                    row(
-                        &format!("{points}, {name}, boundary"),
-                        &config,
-                        &boundary_joints(&config, 78),
-                        runs,
-                    );
+                    if wanted("random") {
+                        random_row(&config, &format!("{points}, {name}, random"), runs);
+                    }
+                    if wanted("boundary") {
+                        boundary_row(&config, &format!("{points}, {name}, boundary"), runs);
+                    }
+                    if !wanted("plan") {
+                        continue;
+                    }
                     let planned = plan(&config).expect("plan");
                     row(
                         &format!(

@@ -4,7 +4,7 @@
 use par4_identify::{IdentifyOptions, PairSelection, ParameterSelection};
 use par4_model::{Geometry, PARAMETER_COUNT, WorkspaceLimits};
 
-use crate::SimError;
+use crate::{PoseDesign, SimError};
 
 /// Tracker noise of the paper: Gaussian, sigma 0.015/sqrt(3) mm on each coordinate, so that
 /// the expected norm of the 3-D error is about the tracker's 15 um accuracy.
@@ -84,6 +84,9 @@ pub struct RandomErrors {
     /// model): beta_0 = beta_2 and beta_1 = beta_3 drawn uniform in [-tilt, tilt], opposite
     /// chains tilted alike as in the reference data, so the tilts have no rigid part.
     pub tilt_deg: f64,
+    /// Half-width for the plate offset h (mm); None: `length_mm`, as every length. The
+    /// planner's prior ([`crate::plan::PlanPrior`]) gives h a half-width of its own.
+    pub h_mm: Option<f64>,
 }
 
 impl Default for RandomErrors {
@@ -95,6 +98,7 @@ impl Default for RandomErrors {
             angle_deg: 0.3,
             parameters: ParameterSelection::paper_default(),
             tilt_deg: 0.0,
+            h_mm: None,
         }
     }
 }
@@ -302,6 +306,8 @@ pub struct Scenario {
     pub noise: NoiseModel,
     /// Tracker frame.
     pub tracker: TrackerPlacement,
+    /// Where the commanded poses come from (default: the sampler of `plan.sampling`).
+    pub design: PoseDesign,
 }
 
 impl Default for Scenario {
@@ -312,6 +318,7 @@ impl Default for Scenario {
             plan: MeasurementPlan::default(),
             noise: NoiseModel::default(),
             tracker: TrackerPlacement::default(),
+            design: PoseDesign::default(),
         }
     }
 }
@@ -618,9 +625,29 @@ impl Scenario {
                 finite_at_least("true_geometry.length_mm", r.length_mm, 0.0)?;
                 finite_at_least("true_geometry.angle_deg", r.angle_deg, 0.0)?;
                 finite_at_least("true_geometry.tilt_deg", r.tilt_deg, 0.0)?;
+                if let Some(h) = r.h_mm {
+                    finite_at_least("true_geometry.h_mm", h, 0.0)?;
+                }
             }
         }
         self.plan.sampling.validate()?;
+        match &self.design {
+            PoseDesign::Boundary { outer_fraction } => PoseSelection::Boundary {
+                outer_fraction: *outer_fraction,
+            }
+            .validate("design.outer_fraction")?,
+            PoseDesign::Plan(settings) => {
+                count_at_least("design.candidates", settings.candidates, self.plan.points)?;
+                for (name, v) in [
+                    ("design.prior.length_mm", settings.prior.length_mm),
+                    ("design.prior.angle_deg", settings.prior.angle_deg),
+                    ("design.prior.h_mm", settings.prior.h_mm),
+                ] {
+                    finite_at_least(name, v, 0.0)?;
+                }
+            }
+            PoseDesign::Sampled | PoseDesign::Random => {}
+        }
         self.noise.validate()?;
         let d = self.tracker.distance_mm;
         if !(d[0].is_finite() && d[1].is_finite() && 0.0 <= d[0] && d[0] <= d[1]) {
@@ -732,6 +759,13 @@ impl ValidationTests {
 impl ValidationConfig {
     /// Checks every setting; the study calls it before any run.
     pub fn validate(&self) -> Result<(), SimError> {
+        if self.scenario.design != PoseDesign::Sampled {
+            return Err(SimError::InvalidSetting {
+                name: "design",
+                value: 0.0,
+                expected: "the sampler (the default): designs are studied by simulate studies",
+            });
+        }
         validate_identify(&self.identify)?;
         self.scenario.validate(self.identify.selection.len())?;
         self.tests.validate()?;

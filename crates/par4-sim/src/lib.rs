@@ -34,6 +34,7 @@
 //! ```
 
 mod config;
+mod design;
 mod error;
 mod extended;
 mod measure;
@@ -49,6 +50,10 @@ pub use config::{
     RandomErrors, RotationTest, Scenario, SimulationConfig, TrackerPlacement, TrueGeometry,
     ValidationConfig, ValidationTests, table1_errors, table1_true_geometry,
 };
+pub use design::{
+    DesignPose, Executed, PlannedDesign, PlannerSettings, PoseDesign, execute_design,
+    nominal_design, nominal_design_joints, plan_design, reached_poses, surviving_pairs,
+};
 pub use error::SimError;
 pub use extended::{CandidateRecord, ModelSelectionRun, model_selection_run};
 pub use measure::{Stream, random_tracker_frame, run_seed, stream_rng};
@@ -57,7 +62,7 @@ pub use simulate::{
     AccuracyResult, Campaign, PairErrors, ParameterError, ParameterErrorQuantiles, Progress,
     RunDetail, RunFailure, RunRecord, SUSPECT_FACTOR, SimulationSummary, accuracy_check,
     draw_true_geometry, max_parameter_errors, parameter_errors, simulate, simulate_campaign,
-    simulate_run,
+    simulate_design_campaign, simulate_planned_run, simulate_run,
 };
 pub use stats::{
     ErrorQuantiles, MaxRms, PERCENTILE_DEFINITION, Quantiles, distance, fit_line,

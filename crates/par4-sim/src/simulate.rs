@@ -10,12 +10,15 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::design::{design_rows, execute_design};
 use crate::measure::{
     Stream, Tracker, add_gross_errors, random_tracker_frame, run_seed, stream_rng,
 };
 use crate::sampling::{SampledPose, sample_poses};
 use crate::stats::{ErrorQuantiles, MaxRms, PERCENTILE_DEFINITION, Quantiles, distance};
-use crate::{AccuracyCheck, PairMode, Scenario, SimError, SimulationConfig, TrueGeometry};
+use crate::{
+    AccuracyCheck, PairMode, PlannedDesign, Scenario, SimError, SimulationConfig, TrueGeometry,
+};
 
 /// A progress callback: `(runs done, runs in total)`, called from worker threads.
 pub type Progress<'a> = Option<&'a (dyn Fn(usize, usize) + Sync)>;
@@ -31,9 +34,10 @@ pub fn draw_true_geometry(
         TrueGeometry::Random(errors) => {
             let mut k = nominal.to_vector();
             for &i in errors.parameters.indices() {
-                let size = match parameter_kind(i) {
-                    ParameterKind::Length => errors.length_mm,
-                    ParameterKind::Angle => errors.angle_deg.to_radians(),
+                let size = match (parameter_kind(i), errors.h_mm) {
+                    (_, Some(h)) if i == par4_model::PARAMETER_COUNT - 1 => h,
+                    (ParameterKind::Length, _) => errors.length_mm,
+                    (ParameterKind::Angle, _) => errors.angle_deg.to_radians(),
                 };
                 k[i] += size * (2.0 * rng.random::<f64>() - 1.0);
             }
@@ -71,28 +75,62 @@ pub struct Campaign {
     pub bad_shots: Vec<usize>,
     /// The pairs of measurements whose distances are compared.
     pub pairs: Vec<(usize, usize)>,
+    /// Rows of the design (0-based, design order) the true robot could not reach inside the
+    /// limits: not measured ([`crate::PoseDesign`]; always empty for the sampler).
+    pub lost_rows: Vec<usize>,
+    /// The design's pairs lost with them.
+    pub lost_pairs: usize,
 }
 
 /// Simulates the measurements of `scenario` on a robot of geometry `truth`, with the random
-/// streams of `run_seed`.
+/// streams of `run_seed`. A scenario with [`crate::PoseDesign::Plan`] needs its plan:
+/// [`simulate_design_campaign`].
 pub fn simulate_campaign(
     scenario: &Scenario,
     truth: &Geometry,
     run_seed: u64,
+) -> Result<Campaign, SimError> {
+    simulate_design_campaign(scenario, truth, run_seed, None)
+}
+
+/// [`simulate_campaign`] with the plan of a [`crate::PoseDesign::Plan`] scenario, made once by
+/// [`crate::plan_design`] (ignored for the other designs).
+pub fn simulate_design_campaign(
+    scenario: &Scenario,
+    truth: &Geometry,
+    run_seed: u64,
+    planned: Option<&PlannedDesign>,
 ) -> Result<Campaign, SimError> {
     // Public entry point: an unchecked plan could leave a row silently unpaired.
     scenario.validate(0)?;
     let nominal_model = scenario.nominal.kinematics();
     let true_model = truth.kinematics();
     let plan = &scenario.plan;
-    let poses = sample_poses(
-        &nominal_model,
-        &true_model,
-        &plan.sampling,
-        &plan.sampling.selection,
-        plan.points,
-        &mut stream_rng(run_seed, Stream::CalibrationPoses),
-    )?;
+    let mut pose_rng = stream_rng(run_seed, Stream::CalibrationPoses);
+    let (poses, lost_rows, pairs, lost_pairs) = match design_rows(scenario, planned, &mut pose_rng)?
+    {
+        None => (
+            sample_poses(
+                &nominal_model,
+                &true_model,
+                &plan.sampling,
+                &plan.sampling.selection,
+                plan.points,
+                &mut pose_rng,
+            )?,
+            Vec::new(),
+            pair_list(plan.pairs, plan.points),
+            0,
+        ),
+        Some(rows) => {
+            // The design was made on the nominal; the true robot may not reach all of it.
+            let executed = execute_design(&true_model, &rows, &plan.sampling.limits);
+            let designed = pair_list(plan.pairs, rows.len());
+            let pairs = executed.surviving_pairs(&designed);
+            let lost_pairs = designed.len() - pairs.len();
+            (executed.reached, executed.lost, pairs, lost_pairs)
+        }
+    };
     let tracker_frame = random_tracker_frame(
         &scenario.tracker,
         &mut stream_rng(run_seed, Stream::TrackerFrame),
@@ -113,7 +151,6 @@ pub fn simulate_campaign(
         scenario.noise.outlier_mm,
         &mut stream_rng(run_seed, Stream::GrossErrors),
     );
-    let pairs = pair_list(plan.pairs, plan.points);
     Ok(Campaign {
         true_geometry: *truth,
         tracker_frame,
@@ -122,6 +159,8 @@ pub fn simulate_campaign(
         measured,
         bad_shots,
         pairs,
+        lost_rows,
+        lost_pairs,
     })
 }
 
@@ -299,6 +338,10 @@ pub struct RunRecord {
     pub bad_shots_excluded: usize,
     /// Shots without a gross error that the outlier test left out.
     pub good_shots_excluded: usize,
+    /// Poses of the design the true robot could not reach ([`Campaign::lost_rows`]).
+    pub lost_poses: usize,
+    /// Pairs of the design lost with them.
+    pub lost_pairs: usize,
 }
 
 /// Everything about one run.
@@ -323,13 +366,14 @@ pub(crate) fn calibrate(
     identify: &par4_identify::IdentifyOptions,
     seed: u64,
     run: usize,
+    planned: Option<&PlannedDesign>,
 ) -> Result<(Geometry, Campaign, Identification), SimError> {
     let truth = draw_true_geometry(
         &scenario.nominal,
         &scenario.true_geometry,
         &mut stream_rng(seed, Stream::TrueGeometry),
     )?;
-    let campaign = simulate_campaign(scenario, &truth, seed)?;
+    let campaign = simulate_design_campaign(scenario, &truth, seed, planned)?;
     let identification =
         par4_identify::Campaign::new(campaign.joints.clone(), campaign.measured.clone())
             .and_then(|measured| {
@@ -341,12 +385,25 @@ pub(crate) fn calibrate(
 }
 
 /// Simulates, identifies and checks run `run` of `config`. The result depends only on
-/// `config` and `run`.
+/// `config` and `run`. With [`crate::PoseDesign::Plan`] it plans first; [`simulate_planned_run`]
+/// takes a plan made once.
 pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, SimError> {
+    config.validate()?;
+    let planned = crate::plan_design(&config.scenario, &config.identify.selection)?;
+    simulate_planned_run(config, run, planned.as_ref())
+}
+
+/// [`simulate_run`] with the plan of a [`crate::PoseDesign::Plan`] study ([`crate::plan_design`]).
+pub fn simulate_planned_run(
+    config: &SimulationConfig,
+    run: usize,
+    planned: Option<&PlannedDesign>,
+) -> Result<RunDetail, SimError> {
     config.validate()?;
     let seed = run_seed(config.seed, run);
     let scenario = &config.scenario;
-    let (truth, campaign, identification) = calibrate(scenario, &config.identify, seed, run)?;
+    let (truth, campaign, identification) =
+        calibrate(scenario, &config.identify, seed, run, planned)?;
     let parameter_errors = parameter_errors(&identification, &truth);
     let (max_linear_error_mm, max_angular_error_deg) = max_parameter_errors(&parameter_errors);
     let excluded: Vec<usize> = identification
@@ -389,6 +446,8 @@ pub fn simulate_run(config: &SimulationConfig, run: usize) -> Result<RunDetail, 
         bad_shots: campaign.bad_shots.len(),
         bad_shots_excluded,
         good_shots_excluded,
+        lost_poses: campaign.lost_rows.len(),
+        lost_pairs: campaign.lost_pairs,
     };
     Ok(RunDetail {
         record,
@@ -481,6 +540,18 @@ pub struct SimulationSummary {
     pub good_shots_excluded: usize,
     /// Completed runs in which some shot without a gross error was left out.
     pub runs_with_good_shots_excluded: usize,
+    /// Where the poses came from: "sampled", "random", "boundary" or "plan"
+    /// ([`crate::PoseDesign`]).
+    pub design: &'static str,
+    /// The plan every run measured, for the design "plan".
+    pub plan: Option<PlannedDesign>,
+    /// Poses of the designs lost on the true robots, over the completed runs (a lost pose is
+    /// not measured, and loses its pairs).
+    pub lost_poses: usize,
+    /// Pairs lost with them, over the completed runs.
+    pub lost_pairs: usize,
+    /// Completed runs that lost some pose.
+    pub runs_with_lost_poses: usize,
     /// Every completed run, for histograms.
     pub per_run: Vec<RunRecord>,
     /// Per-pair errors of the first completed run (Fig. 7 analog).
@@ -517,8 +588,9 @@ pub fn simulate(
     progress: Progress<'_>,
 ) -> Result<SimulationSummary, SimError> {
     config.validate()?;
+    let planned = crate::plan_design(&config.scenario, &config.identify.selection)?;
     let outcomes = run_parallel(config.runs, progress, |run| {
-        simulate_run(config, run).map(|detail| {
+        simulate_planned_run(config, run, planned.as_ref()).map(|detail| {
             let first = PairErrors {
                 run,
                 pairs: detail.identification.pairs.clone(),
@@ -600,6 +672,11 @@ pub fn simulate(
         bad_shots_excluded: per_run.iter().map(|r| r.bad_shots_excluded).sum(),
         good_shots_excluded: per_run.iter().map(|r| r.good_shots_excluded).sum(),
         runs_with_good_shots_excluded: per_run.iter().filter(|r| r.good_shots_excluded > 0).count(),
+        design: config.scenario.design.name(),
+        plan: planned,
+        lost_poses: per_run.iter().map(|r| r.lost_poses).sum(),
+        lost_pairs: per_run.iter().map(|r| r.lost_pairs).sum(),
+        runs_with_lost_poses: per_run.iter().filter(|r| r.lost_poses > 0).count(),
         per_run,
         first_run_pairs,
     })

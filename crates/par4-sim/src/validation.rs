@@ -584,7 +584,7 @@ pub fn validate_run(
     let seed = run_seed(config.seed, run);
     let scenario = &config.scenario;
     let (truth, campaign, identification) =
-        crate::simulate::calibrate(scenario, &config.identify, seed, run)?;
+        crate::simulate::calibrate(scenario, &config.identify, seed, run, None)?;
     let (max_linear_error_mm, max_angular_error_deg) =
         max_parameter_errors(&parameter_errors(&identification, &truth));
     let validation = validate_geometry(

@@ -60,8 +60,9 @@ enum RawPlanPairs {
     Consecutive,
 }
 
+/// `criterion = "D"`: also read by a study's `[plan]` with `design = "plan"`.
 #[derive(Deserialize, Clone, Copy)]
-enum RawCriterion {
+pub(super) enum RawCriterion {
     D,
     A,
     O1,
@@ -82,13 +83,58 @@ struct RawWorkspace {
     theta_deg: Option<[f64; 2]>,
 }
 
+/// `[prior]`: also a study's `[plan.prior]` with `design = "plan"`.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawPrior {
+pub(super) struct RawPrior {
     length_mm: Option<f64>,
     angle_deg: Option<f64>,
     h_mm: Option<f64>,
     samples: Option<usize>,
+}
+
+/// The criterion a job names (default D).
+pub(super) fn criterion(raw: Option<RawCriterion>) -> Criterion {
+    match raw {
+        None | Some(RawCriterion::D) => Criterion::D,
+        Some(RawCriterion::A) => Criterion::A,
+        Some(RawCriterion::O1) => Criterion::O1,
+        Some(RawCriterion::O2) => Criterion::O2,
+        Some(RawCriterion::O3) => Criterion::O3,
+        Some(RawCriterion::O4) => Criterion::O4,
+    }
+}
+
+/// The prior a job's table gives, each key defaulting to [`PlanPrior::default`].
+pub(super) fn prior(raw: Option<RawPrior>) -> PlanPrior {
+    let d = PlanPrior::default();
+    match raw {
+        None => d,
+        Some(p) => PlanPrior {
+            length_mm: p.length_mm.unwrap_or(d.length_mm),
+            angle_deg: p.angle_deg.unwrap_or(d.angle_deg),
+            h_mm: p.h_mm.unwrap_or(d.h_mm),
+            samples: p.samples.unwrap_or(d.samples),
+        },
+    }
+}
+
+/// A count key of a planner (`candidates`, `seed`): an integer >= `min`.
+pub(super) fn planner_count(
+    value: &Spanned<i64>,
+    key: &str,
+    min: i64,
+    source: &super::source::Source,
+) -> anyhow::Result<usize> {
+    usize::try_from(*value.get_ref())
+        .ok()
+        .filter(|&n| n as i64 >= min)
+        .ok_or_else(|| {
+            source.at(
+                value.span(),
+                format!("`{key}` = {} must be an integer >= {min}", value.get_ref()),
+            )
+        })
 }
 
 /// A validated `plan` job.
@@ -138,17 +184,7 @@ impl TryFrom<Located<'_, RawPlanJob>> for PlanJob {
 
     fn try_from(located: Located<'_, RawPlanJob>) -> anyhow::Result<Self> {
         let Located { raw, source } = located;
-        let count = |v: &Spanned<i64>, key: &str, min: i64| -> anyhow::Result<usize> {
-            usize::try_from(*v.get_ref())
-                .ok()
-                .filter(|&n| n as i64 >= min)
-                .ok_or_else(|| {
-                    source.at(
-                        v.span(),
-                        format!("`{key}` = {} must be an integer >= {min}", v.get_ref()),
-                    )
-                })
-        };
+        let count = |v: &Spanned<i64>, key: &str, min: i64| planner_count(v, key, min, source);
         let (nominal_path, nominal) = nominal_geometry(raw.nominal.as_ref(), source)?;
         let selection = parameter_selection(raw.parameters.as_ref(), source)?;
         let existing_path = raw
@@ -169,14 +205,7 @@ impl TryFrom<Located<'_, RawPlanJob>> for PlanJob {
                 None | Some(RawPlanPairs::All) => PairMode::All,
                 Some(RawPlanPairs::Consecutive) => PairMode::Consecutive,
             },
-            criterion: match raw.criterion {
-                None | Some(RawCriterion::D) => Criterion::D,
-                Some(RawCriterion::A) => Criterion::A,
-                Some(RawCriterion::O1) => Criterion::O1,
-                Some(RawCriterion::O2) => Criterion::O2,
-                Some(RawCriterion::O3) => Criterion::O3,
-                Some(RawCriterion::O4) => Criterion::O4,
-            },
+            criterion: criterion(raw.criterion),
             selection,
             existing,
             ..PlanConfig::default()
@@ -217,15 +246,7 @@ impl TryFrom<Located<'_, RawPlanJob>> for PlanJob {
                 }
             }
         }
-        if let Some(p) = raw.prior {
-            let d = PlanPrior::default();
-            config.prior = PlanPrior {
-                length_mm: p.length_mm.unwrap_or(d.length_mm),
-                angle_deg: p.angle_deg.unwrap_or(d.angle_deg),
-                h_mm: p.h_mm.unwrap_or(d.h_mm),
-                samples: p.samples.unwrap_or(d.samples),
-            };
-        }
+        config.prior = prior(raw.prior);
         for (name, [lo, hi]) in [
             ("workspace.x_mm", config.bounds.x_mm),
             ("workspace.y_mm", config.bounds.y_mm),

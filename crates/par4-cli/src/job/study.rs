@@ -14,11 +14,16 @@
 //! output = "folder"
 //! [truth]                                # default: Table I's errors
 //! file = "true.toml"                     # or: random = { length_mm = 3.0, angle_deg = 0.3,
-//!                                        #   tilt_deg = 0.0 }  (motor-axis tilts, opposite alike)
+//!                                        #   tilt_deg = 0.0, h_mm = 1.5 }  (motor-axis tilts,
+//!                                        #   opposite alike; h_mm default length_mm)
 //! [plan]
 //! points = 120, pairs = "consecutive" | "all", poses = "boundary" | "uniform",
 //! boundary_fraction = 0.2, joint_limit_deg = 45, max_parallel_condition = 50,
 //! min_serial_margin = 0.2
+//! design = "random" | "boundary" | "plan"  # instead of `poses`: a design made on the nominal
+//! criterion = "D", candidates = 5000, seed = 1   # design = "plan" only: the plan job's keys
+//! [plan.prior]                           # design = "plan" only, as the plan job's `[prior]`
+//! length_mm = 3.0, angle_deg = 0.3, h_mm = 1.5, samples = 16
 //! [noise]
 //! tracker_sigma_mm = 0.00866, repeatability_mm = 0.0,
 //! outlier_fraction = 0.0, outlier_mm = [1.5, 3.0]    # or one size: outlier_mm = 2.0
@@ -37,17 +42,18 @@ use anyhow::Context as _;
 use par4_identify::{Formulation, IdentifyOptions, LmOptions};
 use par4_model::Geometry;
 use par4_sim::{
-    NoiseModel, PairMode, PoseSelection, RandomErrors, SimulationConfig, TrueGeometry,
-    ValidationConfig,
+    NoiseModel, PairMode, PlannerSettings, PoseDesign, PoseSelection, RandomErrors,
+    SimulationConfig, TrueGeometry, ValidationConfig,
 };
 use serde::Deserialize;
 use toml::Spanned;
 
+use super::plan::{RawCriterion, RawPrior, criterion, planner_count, prior};
 use super::settings::{
     RawOutliers, RawSolver, RawStart, SolverSettings, nominal_geometry, outlier_options,
     parameter_selection,
 };
-use super::source::Located;
+use super::source::{Located, Source};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -101,6 +107,7 @@ struct RawRandom {
     angle_deg: f64,
     #[serde(default)]
     tilt_deg: f64,
+    h_mm: Option<f64>,
 }
 
 #[derive(Deserialize, Clone, Copy)]
@@ -127,6 +134,19 @@ struct RawPlan {
     joint_limit_deg: Option<f64>,
     max_parallel_condition: Option<f64>,
     min_serial_margin: Option<f64>,
+    design: Option<Spanned<RawDesign>>,
+    criterion: Option<Spanned<RawCriterion>>,
+    candidates: Option<Spanned<i64>>,
+    seed: Option<Spanned<i64>>,
+    prior: Option<Spanned<RawPrior>>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+enum RawDesign {
+    Random,
+    Boundary,
+    Plan,
 }
 
 #[derive(Deserialize)]
@@ -186,6 +206,71 @@ pub enum Study {
     Simulate(SimulationConfig),
     /// `kind = "validate"`.
     Validate(ValidationConfig),
+}
+
+/// The design of `[plan]`: `design` and the keys that go with it, checked against the
+/// sampler's `poses` (which it replaces); the planner's keys are taken out of `plan`.
+fn design(plan: &mut RawPlan, source: &Source) -> anyhow::Result<PoseDesign> {
+    let planner_keys = [
+        plan.criterion.as_ref().map(|v| ("criterion", v.span())),
+        plan.candidates.as_ref().map(|v| ("candidates", v.span())),
+        plan.seed.as_ref().map(|v| ("seed", v.span())),
+        plan.prior.as_ref().map(|v| ("prior", v.span())),
+    ];
+    let Some(design) = &plan.design else {
+        if let Some((key, span)) = planner_keys.into_iter().flatten().next() {
+            return Err(source.at(
+                span,
+                format!("`plan.{key}` is a planner setting: it needs `design = \"plan\"`"),
+            ));
+        }
+        return Ok(PoseDesign::Sampled);
+    };
+    let span = design.span();
+    let design = *design.get_ref();
+    if plan.poses.is_some() {
+        return Err(source.at(
+            span,
+            "`plan.design` and `plan.poses` both say where the poses are: `poses` chooses the \
+             sampler's band (poses the true robot is known to reach), `design` a design made on \
+             the nominal; keep one",
+        ));
+    }
+    if design != RawDesign::Boundary && plan.boundary_fraction.is_some() {
+        return Err(source.at(
+            span,
+            "`plan.boundary_fraction` is the band of `poses = \"boundary\"` or \
+             `design = \"boundary\"`, not of this design",
+        ));
+    }
+    if design != RawDesign::Plan
+        && let Some((key, span)) = planner_keys.into_iter().flatten().next()
+    {
+        return Err(source.at(
+            span,
+            format!("`plan.{key}` is a planner setting: it needs `design = \"plan\"`"),
+        ));
+    }
+    Ok(match design {
+        RawDesign::Random => PoseDesign::Random,
+        RawDesign::Boundary => PoseDesign::Boundary {
+            outer_fraction: plan.boundary_fraction.take().unwrap_or(0.2),
+        },
+        RawDesign::Plan => {
+            let mut settings = PlannerSettings {
+                criterion: criterion(plan.criterion.take().map(Spanned::into_inner)),
+                prior: prior(plan.prior.take().map(Spanned::into_inner)),
+                ..PlannerSettings::default()
+            };
+            if let Some(c) = &plan.candidates {
+                settings.candidates = planner_count(c, "plan.candidates", 2, source)?;
+            }
+            if let Some(s) = &plan.seed {
+                settings.seed = planner_count(s, "plan.seed", 0, source)? as u64;
+            }
+            PoseDesign::Plan(settings)
+        }
+    })
 }
 
 fn pairs(raw: RawPairs) -> PairMode {
@@ -283,6 +368,7 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
                 angle_deg: r.angle_deg,
                 parameters: selection,
                 tilt_deg: r.tilt_deg,
+                h_mm: r.h_mm,
             }),
             Some(_) => anyhow::bail!(
                 "{}: `[truth]` takes exactly one of `file` and `random`",
@@ -298,7 +384,8 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
         if validate {
             scenario.noise = NoiseModel::paper_with_repeatability();
         }
-        if let Some(plan) = raw.plan {
+        if let Some(mut plan) = raw.plan {
+            scenario.design = design(&mut plan, source)?;
             if let Some(points) = plan.points {
                 scenario.plan.points = points;
             }
@@ -345,6 +432,12 @@ impl TryFrom<Located<'_, RawStudyJob>> for StudyJob {
             None => source.dir.join(&source.stem),
         };
         let study = if validate {
+            if scenario.design != PoseDesign::Sampled {
+                anyhow::bail!(
+                    "{}: `plan.design` belongs to simulate jobs; a validate job samples its poses",
+                    source.label
+                );
+            }
             if raw.accuracy.is_some() {
                 anyhow::bail!(
                     "{}: `[accuracy]` belongs to simulate jobs; a validate job has `[validation]`",
@@ -453,8 +546,9 @@ impl StudyJob {
             (Formulation::Distances, par4_identify::Start::Nominal) => "distances, start nominal",
         };
         format!(
-            "kind {kind}, {runs} runs from seed {seed}, mode {mode}, {} points, tracker sigma {} mm, repeatability {} mm, output {}",
+            "kind {kind}, {runs} runs from seed {seed}, mode {mode}, {} points (design {}), tracker sigma {} mm, repeatability {} mm, output {}",
             scenario.plan.points,
+            scenario.design.name(),
             scenario.noise.tracker_sigma_mm,
             scenario.noise.repeatability_mm,
             self.output.display()
@@ -492,5 +586,62 @@ mod tests {
             ),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_design_keys_reach_the_config_and_contradictions_are_refused() {
+        let s = Scratch::new();
+        let design = |text: &str| {
+            let Study::Simulate(c) = s
+                .study(&format!("kind = \"simulate\"\n[plan]\n{text}\n"))
+                .study
+            else {
+                panic!("a simulate job");
+            };
+            c.scenario.design
+        };
+        assert_eq!(design("poses = \"uniform\""), PoseDesign::Sampled);
+        assert_eq!(design("design = \"random\""), PoseDesign::Random);
+        assert_eq!(
+            design("design = \"boundary\"\nboundary_fraction = 0.3"),
+            PoseDesign::Boundary {
+                outer_fraction: 0.3
+            }
+        );
+        let PoseDesign::Plan(settings) = design(
+            "design = \"plan\"\ncriterion = \"A\"\ncandidates = 900\nseed = 5\n\
+             [plan.prior]\nh_mm = 0.5",
+        ) else {
+            panic!("design = \"plan\" gives a plan");
+        };
+        assert_eq!(settings.criterion, par4_sim::plan::Criterion::A);
+        assert_eq!((settings.candidates, settings.seed), (900, 5));
+        assert_eq!(settings.prior.h_mm, 0.5);
+        assert_eq!(settings.prior.length_mm, 3.0);
+        for (text, expected) in [
+            (
+                "design = \"random\"\nposes = \"boundary\"",
+                "calib.toml:3: `plan.design` and `plan.poses` both say where the poses are",
+            ),
+            (
+                "design = \"random\"\nboundary_fraction = 0.3",
+                "`plan.boundary_fraction` is the band of",
+            ),
+            (
+                "design = \"boundary\"\ncriterion = \"D\"",
+                "calib.toml:4: `plan.criterion` is a planner setting: it needs `design = \"plan\"`",
+            ),
+            ("candidates = 100", "`plan.candidates` is a planner setting"),
+            ("design = \"planned\"", "unknown variant `planned`"),
+            (
+                "design = \"plan\"\ncandidates = 10",
+                "invalid simulation setting `design.candidates` = 10",
+            ),
+        ] {
+            let e = s.error(&format!("kind = \"simulate\"\n[plan]\n{text}\n"));
+            assert!(e.contains(expected), "{text}: {e}");
+        }
+        let e = s.error("kind = \"validate\"\n[plan]\ndesign = \"random\"\n");
+        assert!(e.contains("`plan.design` belongs to simulate jobs"), "{e}");
     }
 }

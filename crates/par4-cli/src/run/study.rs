@@ -44,6 +44,16 @@ pub fn run_study(job: &StudyJob, out: &OutputDir) -> Result<RunOutcome, CliError
                     summary.parameter_error.max_linear_mm.median,
                     summary.parameter_error.max_angular_deg.median
                 );
+                if summary.design != par4_sim::PoseDesign::Sampled.name() {
+                    eprintln!(
+                        "design {}: p95 max parameter error {:.4} mm, {:.5} deg; {} poses lost, {} failed runs",
+                        summary.design,
+                        summary.parameter_error.max_linear_mm.p95,
+                        summary.parameter_error.max_angular_deg.p95,
+                        summary.lost_poses,
+                        summary.failed_runs.len()
+                    );
+                }
             }
             Ok(RunOutcome::Success)
         }
@@ -171,10 +181,14 @@ fn scenario_table(
         }
     };
     let _ = writeln!(s, "| true geometry | {truth} |");
+    let poses = match &scenario.design {
+        par4_sim::PoseDesign::Sampled => format!("{:?} poses", scenario.plan.sampling.selection),
+        design => format!("design {}", design.name()),
+    };
     let _ = writeln!(
         s,
-        "| points | {} ({:?} pairs, {:?} poses) |",
-        scenario.plan.points, scenario.plan.pairs, scenario.plan.sampling.selection
+        "| points | {} ({:?} pairs, {poses}) |",
+        scenario.plan.points, scenario.plan.pairs
     );
     let _ = writeln!(
         s,
@@ -201,6 +215,30 @@ fn scenario_table(
     s
 }
 
+/// What the design lost on the true robots, and the plan's figures.
+fn design_section(summary: &SimulationSummary) -> String {
+    let mut s = format!(
+        "Design `{}`, made on the nominal and driven on each true robot as it is: {} poses lost \
+         over the {} completed runs ({} runs lost some), with {} pairs; {} runs failed and are \
+         not in the statistics.\n",
+        summary.design,
+        summary.lost_poses,
+        summary.completed_runs,
+        summary.runs_with_lost_poses,
+        summary.lost_pairs,
+        summary.failed_runs.len()
+    );
+    if let Some(plan) = &summary.plan {
+        let _ = writeln!(
+            s,
+            "\nThe plan: criterion {} among {} candidates, value {:.6e}, efficiency against \
+             random poses {:.3}.",
+            plan.criterion, plan.candidates, plan.criterion_value, plan.efficiency_vs_random
+        );
+    }
+    s
+}
+
 fn simulate_sections(summary: &SimulationSummary, job: &StudyJob) -> Vec<(String, String)> {
     let mut sections = vec![(
         "Scenario".to_owned(),
@@ -213,6 +251,9 @@ fn simulate_sections(summary: &SimulationSummary, job: &StudyJob) -> Vec<(String
             &summary.suspect_runs,
         ),
     )];
+    if summary.design != par4_sim::PoseDesign::Sampled.name() {
+        sections.push(("Design".to_owned(), design_section(summary)));
+    }
     let mut s = format!(
         "Median and 95th percentile over runs ({}).\n\n",
         summary.percentile_definition

@@ -14,3 +14,4 @@ mod outliers;
 mod plan;
 mod progress;
 mod studies;
+mod study_design;

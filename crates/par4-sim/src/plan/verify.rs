@@ -141,11 +141,12 @@ fn simulate_run(config: &PlanConfig, rows: &[Joints], seed: u64) -> Result<RunOu
     );
     let mut noise = stream_rng(seed, Stream::CalibrationNoise);
     let model = truth.kinematics();
+    let reached = crate::design::reached_poses(&model, rows, &config.limits);
     let mut kept = Vec::with_capacity(rows.len());
     let mut index = vec![None; rows.len()];
     let mut points = Vec::with_capacity(rows.len());
-    for (k, q) in rows.iter().enumerate() {
-        let Ok(real) = crate::sampling::true_pose(&model, q, &config.limits) else {
+    for (k, (q, real)) in rows.iter().zip(&reached).enumerate() {
+        let Some(real) = real else {
             continue;
         };
         let seen = frame.apply(real.position());
@@ -159,10 +160,7 @@ fn simulate_run(config: &PlanConfig, rows: &[Joints], seed: u64) -> Result<RunOu
     }
     let lost = rows.len() - kept.len();
     let all_pairs = super::pairs_of(config.pairs, rows.len());
-    let pairs: Vec<(usize, usize)> = all_pairs
-        .iter()
-        .filter_map(|&(a, b)| Some((index[a]?, index[b]?)))
-        .collect();
+    let pairs = crate::design::surviving_pairs(&all_pairs, &index);
     let lost_pairs = all_pairs.len() - pairs.len();
     if pairs.len() < config.selection.len() {
         return Ok((None, lost, lost_pairs));

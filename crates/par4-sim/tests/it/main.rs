@@ -4,6 +4,7 @@
 //! `tests/proptest-regressions/NAME.txt`: it walks up from the source file to the folder
 //! holding `main.rs` and writes beside it.
 
+mod design;
 mod determinism;
 mod extended;
 mod measures;

@@ -36,7 +36,7 @@ proptest! {
         boundary in any::<bool>(),
     ) {
         let nominal = Geometry::par4_nominal();
-        let errors = RandomErrors { length_mm, angle_deg, parameters: ParameterSelection::paper_default(), tilt_deg: 0.0 };
+        let errors = RandomErrors { length_mm, angle_deg, parameters: ParameterSelection::paper_default(), tilt_deg: 0.0, h_mm: None };
         let truth = draw_true_geometry(&nominal, &TrueGeometry::Random(errors), &mut stream_rng(seed, Stream::TrueGeometry)).unwrap();
         let sampling = PoseSampling::default();
         let selection = if boundary { PoseSelection::default() } else { PoseSelection::Uniform };
@@ -225,6 +225,7 @@ fn a_fixed_true_geometry_is_used_as_is_and_a_random_one_stays_within_its_sizes()
         angle_deg: 0.5,
         parameters: selection.clone(),
         tilt_deg: 0.0,
+        h_mm: None,
     };
     let g = draw_true_geometry(
         &nominal,
