@@ -16,6 +16,8 @@
 //!                  comment (joint log), unmatched = "error" | "skip",
 //!                  columns = { name = "name", q0, q1, q2, q3 } }       # joint log header
 //! pairs = "consecutive" | "all"            # or pairs_file = "pairs.csv", not both
+//! plan = "plan/joints.csv"                 # or the plan's folder: rows matched to the plan's
+//! plan_tolerance_deg = 0.01                #   rows by joints, the plan's pairs
 //! parameters = ["arm0", ...]               # default: the paper's 22
 //! mode = "distances" | "positions" | "ikm"
 //! start = "inverse" | "nominal"            # mode "distances" only; default "inverse"
@@ -58,6 +60,8 @@ pub(super) struct RawIdentifyJob {
     measurements: Spanned<RawMeasurements>,
     pairs: Option<Spanned<RawPairs>>,
     pairs_file: Option<Spanned<String>>,
+    plan: Option<Spanned<String>>,
+    plan_tolerance_deg: Option<Spanned<f64>>,
     parameters: Option<Spanned<Vec<Spanned<String>>>>,
     mode: Option<ResidualMode>,
     start: Option<Spanned<RawStart>>,
@@ -103,6 +107,9 @@ pub struct IdentifyJob {
     pub measurements: Measurements,
     /// Which pairs of measurements give the distances (`pairs` or `pairs_file`).
     pub pairs: Pairs,
+    /// The plan the measurements follow (`plan`, `plan_tolerance_deg`): the rows are matched
+    /// to its rows and `pairs` pairs them as the plan does.
+    pub plan: Option<PlanRows>,
     /// Indices into [`PARAMETER_NAMES`] of the parameters to identify, ascending (`parameters`).
     pub parameters: Vec<usize>,
     /// What the residuals are (`mode`).
@@ -129,6 +136,20 @@ pub struct IdentifyJob {
     /// Held-out measurements (`validation`): distances between them before and after.
     pub validation: Option<Measurements>,
 }
+
+/// A plan's `joints.csv` and the tolerance a measured row's joints must match it within.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRows {
+    /// The plan's `joints.csv` (absolute).
+    pub file: PathBuf,
+    /// The largest difference of a joint between a measured row and its plan row (deg).
+    pub tolerance_deg: f64,
+}
+
+/// Default of `plan_tolerance_deg`: joint readings of a robot driven to a planned row differ
+/// from the commands by its encoder resolution and servo error, far below this; two planned
+/// rows this close would be the same pose to a tracker.
+pub const DEFAULT_PLAN_TOLERANCE_DEG: f64 = 0.01;
 
 /// The pairs of measurements whose distances are compared.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -181,6 +202,53 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
                 RawPairs::All => Pairs::All,
             },
             (None, None) => Pairs::Consecutive,
+        };
+        let plan = match (&raw.plan, &pairs) {
+            (None, _) => {
+                if let Some(t) = &raw.plan_tolerance_deg {
+                    return Err(source.at(t.span(), "`plan_tolerance_deg` needs `plan`"));
+                }
+                None
+            }
+            (Some(plan), Pairs::File(_)) => {
+                return Err(source.at(
+                    plan.span(),
+                    "`plan` and `pairs_file` both give the pairs: with `plan`, `pairs` pairs \
+                     the plan's rows",
+                ));
+            }
+            (Some(plan), _) => {
+                let mut file = source.resolve(plan, "plan")?;
+                if file.is_dir() {
+                    file = file.join("joints.csv");
+                }
+                if !file.is_file() {
+                    return Err(source.at(
+                        plan.span(),
+                        format!(
+                            "`plan`: {} is not a file (a plan's joints.csv or its folder)",
+                            file.display()
+                        ),
+                    ));
+                }
+                let tolerance_deg = match &raw.plan_tolerance_deg {
+                    None => DEFAULT_PLAN_TOLERANCE_DEG,
+                    Some(t) if t.get_ref().is_finite() && *t.get_ref() > 0.0 => *t.get_ref(),
+                    Some(t) => {
+                        return Err(source.at(
+                            t.span(),
+                            format!(
+                                "`plan_tolerance_deg` = {} must be a finite number > 0",
+                                t.get_ref()
+                            ),
+                        ));
+                    }
+                };
+                Some(PlanRows {
+                    file,
+                    tolerance_deg,
+                })
+            }
         };
         let parameters = match raw.parameters {
             Some(list) => select_parameters(&list, source)?,
@@ -252,6 +320,7 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             nominal,
             measurements,
             pairs,
+            plan,
             parameters,
             mode,
             start,
@@ -371,6 +440,14 @@ impl IdentifyJob {
             .validation
             .as_ref()
             .map_or(String::new(), |v| format!(", validation {}", v.describe()));
+        let pairs = match &self.plan {
+            Some(plan) => format!(
+                "{pairs} of the plan {} (joints within {} deg)",
+                plan.file.display(),
+                plan.tolerance_deg
+            ),
+            None => pairs,
+        };
         format!(
             "kind identify, nominal {}, measurements {}, {} parameters{model}{validation}, mode {mode}, \
              pairs {pairs}{start}{rank}{outliers}, solver ftol {:?} xtol {:?} gtol {:?} max_iterations {}, \

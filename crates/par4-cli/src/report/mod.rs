@@ -208,6 +208,8 @@ pub struct IdentifyReport<'a> {
     pub figures: &'a [(String, String)],
     /// The model chosen, the model-selection table and the validation on held-out data.
     pub model: &'a ModelReport,
+    /// With `plan`: how the measured rows matched the plan's (markdown).
+    pub plan: Option<String>,
 }
 
 /// The rows a formulation left out, one line each: never dropped silently.
@@ -286,6 +288,9 @@ impl IdentifyReport<'_> {
             excluded_rows(&mut s, &r.excluded);
         }
         sections.push(("Data".to_owned(), s));
+        if let Some(plan) = &self.plan {
+            sections.push(("Plan".to_owned(), plan.clone()));
+        }
 
         let mut s = String::new();
         outlier_table(&mut s, r);

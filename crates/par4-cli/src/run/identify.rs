@@ -12,7 +12,7 @@ use crate::job::{IdentifyJob, Measurements, Pairs, ResidualMode};
 use crate::output::OutputDir;
 use crate::progress::Progress;
 use crate::report::{self, IdentifyReport};
-use crate::run::RunOutcome;
+use crate::run::{RunOutcome, plan_rows};
 
 /// Reads the measurements of a job.
 pub fn read_measurements(spec: &Measurements) -> Result<(Data, Vec<String>), CliError> {
@@ -48,10 +48,27 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
             "target `{name}` is in only one of the tracker export and the joint log: skipped"
         );
     }
-    let pairs = match &job.pairs {
-        Pairs::Consecutive => PairSelection::Consecutive.pairs(data.len())?,
-        Pairs::All => PairSelection::All.pairs(data.len())?,
-        Pairs::File(path) => identify::read_pairs(path, &data)?,
+    let plan_match = match &job.plan {
+        Some(plan) => {
+            let rows = plan_rows::read_plan_joints(&plan.file).map_err(CliError::input)?;
+            let matched = plan_rows::match_plan(
+                &rows,
+                &plan.file.display().to_string(),
+                &data,
+                &job.pairs,
+                plan.tolerance_deg,
+            )
+            .map_err(CliError::input)?;
+            matched.warn();
+            Some(matched)
+        }
+        None => None,
+    };
+    let pairs = match (&plan_match, &job.pairs) {
+        (Some(matched), _) => matched.pairs.clone(),
+        (None, Pairs::Consecutive) => PairSelection::Consecutive.pairs(data.len())?,
+        (None, Pairs::All) => PairSelection::All.pairs(data.len())?,
+        (None, Pairs::File(path)) => identify::read_pairs(path, &data)?,
     };
     let names = job.parameter_names();
     let selection = ParameterSelection::from_names(&names)?;
@@ -155,6 +172,10 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
     summary["model"] = json!(model_report.chosen.name());
     summary["model_selection"] = report::model_selection_json(&model_report);
     summary["validation"] = report::validation_json(&model_report);
+    if let Some(matched) = &plan_match {
+        summary["plan"] = matched.summary_json();
+        summary["plan_rows_missing"] = matched.summary_json()["plan_rows_missing"].clone();
+    }
     out.write(
         "summary.json",
         serde_json::to_string_pretty(&summary).context("summary.json")? + "\n",
@@ -172,6 +193,7 @@ pub fn run_identify(job: &IdentifyJob, out: &OutputDir) -> Result<RunOutcome, Cl
         params_name,
         figures: &figures,
         model: &model_report,
+        plan: plan_match.as_ref().map(plan_rows::PlanMatch::markdown),
     };
     out.write("report.md", report.markdown())?;
     out.write("report.html", report.html())?;

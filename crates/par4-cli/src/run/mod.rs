@@ -12,6 +12,7 @@
 
 pub mod identify;
 pub mod plan;
+pub mod plan_rows;
 pub mod study;
 
 use crate::exit::CliError;

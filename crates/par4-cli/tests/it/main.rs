@@ -12,6 +12,7 @@ mod model;
 mod numerical;
 mod outliers;
 mod plan;
+mod plan_rows;
 mod progress;
 mod studies;
 mod study_design;
