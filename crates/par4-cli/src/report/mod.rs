@@ -209,6 +209,8 @@ pub struct IdentifyReport<'a> {
     pub figures: &'a [(String, String)],
     /// The model chosen, the model-selection table and the validation on held-out data.
     pub model: &'a ModelReport,
+    /// With `plan`: how the measured rows matched the plan's (markdown).
+    pub plan: Option<String>,
 }
 
 /// The rows a formulation left out, one line each: never dropped silently.
@@ -288,6 +290,9 @@ impl IdentifyReport<'_> {
         }
         repeats::repeat_outlier_table(&mut s, self.data);
         sections.push(("Data".to_owned(), s));
+        if let Some(plan) = &self.plan {
+            sections.push(("Plan".to_owned(), plan.clone()));
+        }
 
         let mut s = String::new();
         outlier_table(&mut s, r);

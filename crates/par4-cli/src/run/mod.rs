@@ -13,6 +13,7 @@
 pub mod identify;
 pub mod plan;
 pub mod repeats;
+pub mod plan_rows;
 pub mod study;
 
 use crate::exit::CliError;

@@ -12,6 +12,8 @@ mod model;
 mod numerical;
 mod outliers;
 mod plan;
+mod plan_rows;
 mod progress;
 mod repeat_shots;
 mod studies;
+mod study_design;
