@@ -552,6 +552,9 @@ pub struct SimulationSummary {
     pub lost_pairs: usize,
     /// Completed runs that lost some pose.
     pub runs_with_lost_poses: usize,
+    /// Poses of the designs lost in the failed runs (whose campaign could be made): a run
+    /// often fails because its losses left too few distances.
+    pub lost_poses_in_failed_runs: usize,
     /// Every completed run, for histograms.
     pub per_run: Vec<RunRecord>,
     /// Per-pair errors of the first completed run (Fig. 7 analog).
@@ -609,6 +612,7 @@ pub fn simulate(
     });
     let mut per_run = Vec::new();
     let mut failed_runs = Vec::new();
+    let mut lost_poses_in_failed_runs = 0;
     let mut first_run_pairs = None;
     for (run, outcome) in outcomes.into_iter().enumerate() {
         match outcome {
@@ -616,11 +620,15 @@ pub fn simulate(
                 first_run_pairs.get_or_insert(pairs);
                 per_run.push(record);
             }
-            Err(e) => failed_runs.push(RunFailure {
-                run,
-                seed: run_seed(config.seed, run),
-                message: e.full_message(),
-            }),
+            Err(e) => {
+                lost_poses_in_failed_runs +=
+                    lost_in_run(config, run, planned.as_ref()).unwrap_or(0);
+                failed_runs.push(RunFailure {
+                    run,
+                    seed: run_seed(config.seed, run),
+                    message: e.full_message(),
+                });
+            }
         }
     }
     if per_run.is_empty() {
@@ -676,10 +684,31 @@ pub fn simulate(
         plan: planned,
         lost_poses: per_run.iter().map(|r| r.lost_poses).sum(),
         lost_pairs: per_run.iter().map(|r| r.lost_pairs).sum(),
+        lost_poses_in_failed_runs,
         runs_with_lost_poses: per_run.iter().filter(|r| r.lost_poses > 0).count(),
         per_run,
         first_run_pairs,
     })
+}
+
+/// The poses the design lost in run `run` of `config` (0 for the sampler; None when the
+/// campaign itself cannot be made), drawn again from the run's streams.
+fn lost_in_run(
+    config: &SimulationConfig,
+    run: usize,
+    planned: Option<&PlannedDesign>,
+) -> Option<usize> {
+    let seed = run_seed(config.seed, run);
+    let scenario = &config.scenario;
+    let truth = draw_true_geometry(
+        &scenario.nominal,
+        &scenario.true_geometry,
+        &mut stream_rng(seed, Stream::TrueGeometry),
+    )
+    .ok()?;
+    simulate_design_campaign(scenario, &truth, seed, planned)
+        .ok()
+        .map(|c| c.lost_rows.len())
 }
 
 /// How far above the distance noise an rms after calibration must be to flag a run: the rms

@@ -46,12 +46,13 @@ pub fn run_study(job: &StudyJob, out: &OutputDir) -> Result<RunOutcome, CliError
                 );
                 if summary.design != par4_sim::PoseDesign::Sampled.name() {
                     eprintln!(
-                        "design {}: p95 max parameter error {:.4} mm, {:.5} deg; {} poses lost, {} failed runs",
+                        "design {}: p95 max parameter error {:.4} mm, {:.5} deg; {} poses lost, {} failed runs (which lost {} poses)",
                         summary.design,
                         summary.parameter_error.max_linear_mm.p95,
                         summary.parameter_error.max_angular_deg.p95,
                         summary.lost_poses,
-                        summary.failed_runs.len()
+                        summary.failed_runs.len(),
+                        summary.lost_poses_in_failed_runs
                     );
                 }
             }
@@ -220,13 +221,14 @@ fn design_section(summary: &SimulationSummary) -> String {
     let mut s = format!(
         "Design `{}`, made on the nominal and driven on each true robot as it is: {} poses lost \
          over the {} completed runs ({} runs lost some), with {} pairs; {} runs failed and are \
-         not in the statistics.\n",
+         not in the statistics (they lost {} poses).\n",
         summary.design,
         summary.lost_poses,
         summary.completed_runs,
         summary.runs_with_lost_poses,
         summary.lost_pairs,
-        summary.failed_runs.len()
+        summary.failed_runs.len(),
+        summary.lost_poses_in_failed_runs
     );
     if let Some(plan) = &summary.plan {
         let _ = writeln!(

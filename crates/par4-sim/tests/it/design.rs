@@ -202,3 +202,31 @@ fn a_planned_study_measures_the_robots_of_the_planners_check() {
         );
     }
 }
+
+#[test]
+fn the_poses_lost_by_failed_runs_are_counted_apart() {
+    // 46 points in 23 consecutive pairs for 22 parameters: a run that loses two pairs has too
+    // few distances and fails; its losses are counted beside those of the completed runs.
+    let config = study(PoseDesign::Random, 46, PairMode::Consecutive, 16);
+    let summary = simulate(&config, None).unwrap();
+    println!(
+        "{} completed runs lost {} poses, {} failed runs lost {}",
+        summary.completed_runs,
+        summary.lost_poses,
+        summary.failed_runs.len(),
+        summary.lost_poses_in_failed_runs
+    );
+    assert!(!summary.failed_runs.is_empty());
+    let too_few = summary
+        .failed_runs
+        .iter()
+        .filter(|f| f.message.contains("distances") || f.message.contains("pairs"))
+        .count();
+    // Each failure for want of distances lost at least two poses (two pairs).
+    assert!(
+        summary.lost_poses_in_failed_runs >= 2 * too_few,
+        "{} for {too_few} runs: {:?}",
+        summary.lost_poses_in_failed_runs,
+        summary.failed_runs
+    );
+}
