@@ -318,6 +318,8 @@ mod tests {
                     spread_mm: 0.0,
                 })
                 .collect(),
+            repeat_outliers: Vec::new(),
+            repeat_scale_mm: None,
         }
     }
 
