@@ -26,7 +26,9 @@
 //!
 //! Only the worst failing shot is left out at a time: a bad shot bends the geometry, which
 //! can push good shots over the threshold (swamping) until it is gone, and the solve
-//! without it may bring out another that it hid (masking).
+//! without it may bring out another that it hid (masking). A good shot can still have been
+//! left out before the bad shot that swamped it: once no shot fails, the shots left out are
+//! judged again at the final geometry, as predictions, and those that pass come back (once).
 
 use std::collections::HashMap;
 
@@ -359,6 +361,7 @@ pub(crate) fn test_shots(
     let mut found: Vec<(usize, f64, f64)> = Vec::new();
     let mut last_poses = first.identification.poses.clone();
     let mut resolved: Option<Identified> = None;
+    let mut readmitted = false;
     loop {
         let current = resolved.as_ref().unwrap_or(&first);
         let in_fit = fitted(current, &left_out);
@@ -375,6 +378,47 @@ pub(crate) fn test_shots(
             .filter(|&k| in_fit[k] && ev.statistic[k] > test.threshold)
             .max_by(|&a, &b| ev.statistic[a].total_cmp(&ev.statistic[b]))
         else {
+            // Once no shot fails, the shots left out are judged again at this geometry: a
+            // good shot that a bad one swamped (pushed over the threshold by bending the
+            // geometry) passes now that the bad one is out, and comes back. Once only, so
+            // that the loop ends; a shot that fails after it came back is left out again.
+            if !readmitted
+                && test.handling == OutlierHandling::Exclude
+                && current.identification.report.termination.converged()
+                && let Some(before_by_pair) = before_by_pair.as_ref()
+                && let Some((back, start)) = readmissible(
+                    campaign,
+                    current,
+                    &left_out,
+                    &last_poses,
+                    &in_fit,
+                    leverage.as_ref(),
+                    test.threshold,
+                )
+            {
+                readmitted = true;
+                for &k in &back {
+                    left_out[k] = false;
+                }
+                found.retain(|f| !back.contains(&f.0));
+                let next = resolve(
+                    nominal,
+                    campaign,
+                    pairs,
+                    options,
+                    &start,
+                    &first,
+                    &left_out,
+                    before_by_pair,
+                )?;
+                for (k, pose) in next.identification.poses.iter().enumerate() {
+                    if pose.x.is_finite() {
+                        last_poses[k] = *pose;
+                    }
+                }
+                resolved = Some(next);
+                continue;
+            }
             settled = found.is_empty().then_some(ev);
             break;
         };
@@ -426,6 +470,43 @@ pub(crate) fn test_shots(
         settled,
     );
     Ok(current)
+}
+
+/// The shots left out whose statistic at the geometry of `current` (their model points by the
+/// FKM of their joints from their last pose, against the registration of the shots in the
+/// fit, as a prediction: see [`Leverage::spreads`]) is within the threshold, and `current`
+/// with those model points to start the solve with them from; None when there is none.
+fn readmissible(
+    campaign: &Campaign,
+    current: &Identified,
+    left_out: &[bool],
+    last_poses: &[Pose],
+    in_fit: &[bool],
+    leverage: Option<&Leverage<'_>>,
+    threshold: f64,
+) -> Option<(Vec<usize>, Identified)> {
+    let model = current.identification.geometry.kinematics();
+    let mut poses = current.identification.poses.clone();
+    let mut candidates = Vec::new();
+    for k in 0..poses.len() {
+        if left_out[k] && last_poses[k].x.is_finite() {
+            poses[k] = model
+                .fkm(&campaign.joints()[k], &last_poses[k])
+                .unwrap_or(NAN_POSE);
+            candidates.push(k);
+        }
+    }
+    let ev = evidence(campaign.points(), &poses, in_fit, leverage)?;
+    let back: Vec<usize> = candidates
+        .into_iter()
+        .filter(|&k| ev.statistic[k] <= threshold)
+        .collect();
+    if back.is_empty() {
+        return None;
+    }
+    let mut start = current.clone();
+    start.identification.poses = poses;
+    Some((back, start))
 }
 
 /// The error of a test that would leave out more than `cap` shots, listing the worst: those
