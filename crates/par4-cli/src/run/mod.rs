@@ -12,8 +12,8 @@
 
 pub mod identify;
 pub mod plan;
-pub mod repeats;
 pub mod plan_rows;
+pub mod repeats;
 pub mod study;
 
 use crate::exit::CliError;
