@@ -3,13 +3,13 @@
 
 #![allow(dead_code)]
 
-use par4_identify::RigidTransform;
+use par4_identify::{ParameterSelection, RigidTransform};
 use par4_model::{
     Geometry, Joints, PARAMETER_COUNT, ParameterKind, Pose, WorkspaceLimits, parameter_kind,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, StandardNormal};
 
 /// A simulated campaign.
 pub struct Campaign {
@@ -179,5 +179,45 @@ pub fn campaign_over_true_workspace(
         joints,
         points,
         frame,
+    }
+}
+
+/// Largest error of the identified parameters, (mm, deg).
+pub fn parameter_errors(
+    identified: &Geometry,
+    truth: &Geometry,
+    selection: &ParameterSelection,
+) -> (f64, f64) {
+    let (a, b) = (identified.to_vector(), truth.to_vector());
+    let mut worst = (0.0_f64, 0.0_f64);
+    for &i in selection.indices() {
+        let e = (a[i] - b[i]).abs();
+        match parameter_kind(i) {
+            ParameterKind::Length => worst.0 = worst.0.max(e),
+            ParameterKind::Angle => worst.1 = worst.1.max(e.to_degrees()),
+        }
+    }
+    worst
+}
+
+/// A unit vector in a uniformly random direction.
+pub fn direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
+    loop {
+        let v: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(rng));
+        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if norm > 1e-9 {
+            return v.map(|c| c / norm);
+        }
+    }
+}
+
+/// Moves the points of `rows` by 1.5 to 3 mm in random directions.
+pub fn spoil(points: &mut [[f64; 3]], rows: &[usize], rng: &mut ChaCha8Rng) {
+    for &k in rows {
+        let size = rng.random_range(1.5..3.0);
+        let d = direction(rng);
+        for c in 0..3 {
+            points[k][c] += size * d[c];
+        }
     }
 }

@@ -7,26 +7,8 @@ use par4_identify::{
     IdentifyError, IdentifyOptions, PairSelection, ParameterSelection, identify_distances,
     identify_positions,
 };
-use par4_model::{Geometry, ParameterKind, parameter_kind};
+use par4_model::Geometry;
 use proptest::prelude::*;
-
-/// Largest error of the identified parameters, (mm, deg).
-fn parameter_errors(
-    identified: &Geometry,
-    truth: &Geometry,
-    selection: &ParameterSelection,
-) -> (f64, f64) {
-    let (a, b) = (identified.to_vector(), truth.to_vector());
-    let mut worst = (0.0_f64, 0.0_f64);
-    for &i in selection.indices() {
-        let e = (a[i] - b[i]).abs();
-        match parameter_kind(i) {
-            ParameterKind::Length => worst.0 = worst.0.max(e),
-            ParameterKind::Angle => worst.1 = worst.1.max(e.to_degrees()),
-        }
-    }
-    worst
-}
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
@@ -42,7 +24,7 @@ proptest! {
         let options = IdentifyOptions::default();
         let r = identify_distances(&Geometry::par4_nominal(), &common::campaign_of(&c.joints, &c.points, &[]), &pairs, &options).unwrap();
         prop_assert!(r.report.termination.converged(), "{:?}", r.report.termination);
-        let (mm, deg) = parameter_errors(&r.geometry, &truth, &options.selection);
+        let (mm, deg) = common::parameter_errors(&r.geometry, &truth, &options.selection);
         prop_assert!(mm < 1e-6 && deg < 1e-6, "errors {mm:e} mm, {deg:e} deg after {:?}", r.report);
         prop_assert!(r.after.max_mm < 1e-8, "{:?}", r.after);
     }
@@ -72,7 +54,7 @@ fn every_noisy_table1_size_campaign_converges() {
             "seed {seed}: {:?}",
             r.report
         );
-        let (mm, deg) = parameter_errors(&r.geometry, &truth, &options.selection);
+        let (mm, deg) = common::parameter_errors(&r.geometry, &truth, &options.selection);
         // Noise level: distance residuals of a few sigma, and parameters within the paper's
         // 0.05 mm and 0.005 deg, which a wrong local minimum would not meet.
         assert!(
@@ -218,7 +200,8 @@ fn positions_mode_recovers_geometry_and_frame() {
         "{:?}",
         r.identification.report
     );
-    let (mm, deg) = parameter_errors(&r.identification.geometry, &truth, &options.selection);
+    let (mm, deg) =
+        common::parameter_errors(&r.identification.geometry, &truth, &options.selection);
     assert!(mm < 1e-6 && deg < 1e-6, "{mm:e} mm {deg:e} deg");
     // Points are about 3 m from the tracker origin, so 1e-8 mm is a relative 3e-12.
     assert!(r.positions_after.max_mm < 1e-7, "{:?}", r.positions_after);

@@ -9,7 +9,7 @@ use faer::MatMut;
 use par4_identify::{
     DistanceSolver, EvaluationFailed, Formulation, Identification, IdentifyOptions,
     LeastSquaresProblem, LmOptions, Loss, OutlierAction, OutlierHandling, OutlierOptions,
-    PairSelection, ParameterSelection, identify, levenberg_marquardt,
+    PairSelection, identify, levenberg_marquardt,
 };
 use par4_model::{Geometry, ParameterKind, parameter_kind};
 use proptest::prelude::*;
@@ -299,46 +299,6 @@ fn the_solver_minimises_and_reports_the_robust_cost() {
     }
 }
 
-/// Largest error of the identified parameters, (mm, deg).
-fn parameter_errors(
-    identified: &Geometry,
-    truth: &Geometry,
-    selection: &ParameterSelection,
-) -> (f64, f64) {
-    let (a, b) = (identified.to_vector(), truth.to_vector());
-    let mut worst = (0.0_f64, 0.0_f64);
-    for &i in selection.indices() {
-        let e = (a[i] - b[i]).abs();
-        match parameter_kind(i) {
-            ParameterKind::Length => worst.0 = worst.0.max(e),
-            ParameterKind::Angle => worst.1 = worst.1.max(e.to_degrees()),
-        }
-    }
-    worst
-}
-
-/// A unit vector in a uniformly random direction.
-fn direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
-    loop {
-        let v: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(rng));
-        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        if norm > 1e-9 {
-            return v.map(|c| c / norm);
-        }
-    }
-}
-
-/// Moves the points of `rows` by 1.5 to 3 mm in random directions.
-fn spoil(points: &mut [[f64; 3]], rows: &[usize], rng: &mut ChaCha8Rng) {
-    for &k in rows {
-        let size = rng.random_range(1.5..3.0);
-        let d = direction(rng);
-        for c in 0..3 {
-            points[k][c] += size * d[c];
-        }
-    }
-}
-
 fn keep() -> OutlierOptions {
     OutlierOptions {
         handling: OutlierHandling::Keep,
@@ -402,15 +362,15 @@ fn each_robust_loss_with_exclusion_finds_masked_shots_without_swamping() {
     let truth = common::random_truth(&mut rng, 3.0, 0.3);
     let c = common::campaign(&mut rng, truth, 120, SIGMA);
     let mut points = c.points.clone();
-    spoil(&mut points, &[40, 41], &mut rng);
-    let d = direction(&mut rng);
+    common::spoil(&mut points, &[40, 41], &mut rng);
+    let d = common::direction(&mut rng);
     let size = rng.random_range(1.5..3.0);
     for k in [70, 95] {
         for a in 0..3 {
             points[k][a] += size * d[a];
         }
     }
-    let d = direction(&mut rng);
+    let d = common::direction(&mut rng);
     for a in 0..3 {
         points[15][a] += 25.0 * d[a];
     }
@@ -424,7 +384,8 @@ fn each_robust_loss_with_exclusion_finds_masked_shots_without_swamping() {
         ("all pairs", PairSelection::All.pairs(120).unwrap()),
     ] {
         let reference = clean_reference(&c, &points, &pairs, &bad);
-        let (mm0, deg0) = parameter_errors(&reference.geometry, &truth, &reference.selection);
+        let (mm0, deg0) =
+            common::parameter_errors(&reference.geometry, &truth, &reference.selection);
         for loss in robust_losses() {
             let options = with_loss(loss, &IdentifyOptions::default());
             let result = identify(&Geometry::par4_nominal(), &campaign, &pairs, &options)
@@ -448,7 +409,7 @@ fn each_robust_loss_with_exclusion_finds_masked_shots_without_swamping() {
                 good.len() <= 1,
                 "{what}, {loss:?}: good shots {good:?} left out"
             );
-            let (mm, deg) = parameter_errors(&result.geometry, &truth, &result.selection);
+            let (mm, deg) = common::parameter_errors(&result.geometry, &truth, &result.selection);
             println!(
                 "{what}, {}: {mm:.4} mm {deg:.5} deg; clean least squares {mm0:.4} mm {deg0:.5} deg",
                 loss.name()
@@ -476,7 +437,7 @@ fn a_robust_loss_acts_in_every_formulation() {
     let c = common::campaign(&mut rng, truth, 80, SIGMA);
     let bad = [5, 22, 47];
     let mut points = c.points.clone();
-    spoil(&mut points, &bad, &mut rng);
+    common::spoil(&mut points, &bad, &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let listed: Vec<(usize, usize)> = (0..80).map(|k| (k, (k + 13) % 80)).collect();
     let base = IdentifyOptions {
@@ -528,8 +489,9 @@ fn a_robust_loss_acts_in_every_formulation() {
         .unwrap_or_else(|e| panic!("{what}, cauchy: {e}"))
         .identification;
         assert!(robust.report.termination.converged(), "{what}");
-        let (mm_squared, _) = parameter_errors(&squared.geometry, &truth, &squared.selection);
-        let (mm_robust, _) = parameter_errors(&robust.geometry, &truth, &robust.selection);
+        let (mm_squared, _) =
+            common::parameter_errors(&squared.geometry, &truth, &squared.selection);
+        let (mm_robust, _) = common::parameter_errors(&robust.geometry, &truth, &robust.selection);
         println!("{what}: least squares {mm_squared:.4} mm, cauchy {mm_robust:.4} mm");
         let (factor, cost_factor) = if what == "inverse formulation" {
             (1.0, 1.0)
@@ -560,7 +522,7 @@ fn streamed_and_dense_agree_under_a_robust_loss() {
     let truth = common::random_truth(&mut rng, 3.0, 0.3);
     let c = common::campaign(&mut rng, truth, 60, SIGMA);
     let mut points = c.points.clone();
-    spoil(&mut points, &[7, 33], &mut rng);
+    common::spoil(&mut points, &[7, 33], &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let pairs = PairSelection::All.pairs(60).unwrap();
     let run = |distance_solver| {

@@ -5,54 +5,11 @@ use crate::common;
 
 use par4_identify::{
     DistanceSolver, Formulation, Identification, IdentifyError, IdentifyOptions, OutlierAction,
-    OutlierHandling, OutlierOptions, PairSelection, ParameterSelection, identify,
+    OutlierHandling, OutlierOptions, PairSelection, identify,
 };
-use par4_model::{Geometry, ParameterKind, parameter_kind};
-use rand::RngExt;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
+use par4_model::Geometry;
 
 const SIGMA: f64 = 0.015 / 1.732_050_807_568_877_2;
-
-/// Largest error of the identified parameters, (mm, deg).
-fn parameter_errors(
-    identified: &Geometry,
-    truth: &Geometry,
-    selection: &ParameterSelection,
-) -> (f64, f64) {
-    let (a, b) = (identified.to_vector(), truth.to_vector());
-    let mut worst = (0.0_f64, 0.0_f64);
-    for &i in selection.indices() {
-        let e = (a[i] - b[i]).abs();
-        match parameter_kind(i) {
-            ParameterKind::Length => worst.0 = worst.0.max(e),
-            ParameterKind::Angle => worst.1 = worst.1.max(e.to_degrees()),
-        }
-    }
-    worst
-}
-
-/// A unit vector in a uniformly random direction.
-fn direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
-    loop {
-        let v: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(rng));
-        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        if norm > 1e-9 {
-            return v.map(|c| c / norm);
-        }
-    }
-}
-
-/// Moves the points of `rows` by 1.5 to 3 mm in random directions.
-fn spoil(points: &mut [[f64; 3]], rows: &[usize], rng: &mut ChaCha8Rng) {
-    for &k in rows {
-        let size = rng.random_range(1.5..3.0);
-        let d = direction(rng);
-        for c in 0..3 {
-            points[k][c] += size * d[c];
-        }
-    }
-}
 
 /// The rows left out as bad shots, ascending.
 fn excluded(result: &Identification) -> Vec<usize> {
@@ -126,8 +83,8 @@ fn check_found(
         "{what}: bad shots {missed:?} missed; found {found:?}"
     );
     assert!(good.len() <= 1, "{what}: good shots {good:?} left out");
-    let (mm, deg) = parameter_errors(&result.geometry, truth, &result.selection);
-    let (mm0, deg0) = parameter_errors(&reference.geometry, truth, &reference.selection);
+    let (mm, deg) = common::parameter_errors(&result.geometry, truth, &result.selection);
+    let (mm0, deg0) = common::parameter_errors(&reference.geometry, truth, &reference.selection);
     assert!(
         mm <= (1.5 * mm0).max(mm0 + 0.01) && deg <= (1.5 * deg0).max(deg0 + 0.001),
         "{what}: errors {mm:.4} mm {deg:.5} deg, without the bad shots {mm0:.4} mm {deg0:.5} deg"
@@ -163,7 +120,7 @@ fn every_formulation_leaves_out_the_bad_shots() {
     let c = common::campaign(&mut rng, truth, 80, SIGMA);
     let bad = [5, 22, 47];
     let mut points = c.points.clone();
-    spoil(&mut points, &bad, &mut rng);
+    common::spoil(&mut points, &bad, &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let listed: Vec<(usize, usize)> = (0..80).map(|k| (k, (k + 13) % 80)).collect();
     let cases = [
@@ -276,7 +233,7 @@ fn report_lists_the_bad_shots_and_keeps_them() {
     let c = common::campaign(&mut rng, truth, 80, SIGMA);
     let bad = [12, 60];
     let mut points = c.points.clone();
-    spoil(&mut points, &bad, &mut rng);
+    common::spoil(&mut points, &bad, &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let pairs = PairSelection::All.pairs(80).unwrap();
     let with = |handling| IdentifyOptions {
@@ -326,16 +283,16 @@ fn bad_shots_do_not_mask_each_other_nor_swamp_good_ones() {
     let c = common::campaign(&mut rng, truth, 120, SIGMA);
     let mut points = c.points.clone();
     // One pair, both shots bad.
-    spoil(&mut points, &[40, 41], &mut rng);
+    common::spoil(&mut points, &[40, 41], &mut rng);
     // Equal offsets: the distances between these three are unchanged.
-    let d = direction(&mut rng);
+    let d = common::direction(&mut rng);
     for k in [70, 90, 110] {
         for a in 0..3 {
             points[k][a] += 2.0 * d[a];
         }
     }
     // A blunder far larger than the others.
-    let d = direction(&mut rng);
+    let d = common::direction(&mut rng);
     for a in 0..3 {
         points[15][a] += 25.0 * d[a];
     }
@@ -369,7 +326,7 @@ fn too_many_bad_shots_are_a_numerical_failure_naming_the_worst() {
     let bad: Vec<usize> = (0..120).filter(|k| k % 5 == 1 || k % 5 == 3).collect();
     assert_eq!(bad.len(), 48);
     let mut points = c.points.clone();
-    spoil(&mut points, &bad, &mut rng);
+    common::spoil(&mut points, &bad, &mut rng);
     let campaign = common::campaign_of(&c.joints, &points, &[]);
     let pairs = PairSelection::All.pairs(120).unwrap();
     let e = identify(
