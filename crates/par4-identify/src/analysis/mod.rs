@@ -159,17 +159,14 @@ pub fn analyse_solution_normal(
     geometry: &Geometry,
     rcond: f64,
 ) -> (Identifiability, Uncertainty) {
-    let n = jtj.ncols();
-    let svd = normal_svd(jtj, residual_count);
-    (
-        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
-        uncertainty_from_rss(
-            svd.as_ref(),
-            n,
-            sum_of_squares,
-            residual_count.saturating_sub(n),
-            rcond,
-        ),
+    analyse_information(
+        jtj,
+        residual_count,
+        sum_of_squares,
+        residual_count.saturating_sub(jtj.ncols()),
+        columns,
+        geometry,
+        rcond,
     )
 }
 
