@@ -225,24 +225,58 @@ pub(crate) fn fit_inverse(
     let model_points: Vec<[f64; 3]> = start_poses.iter().map(|p| p.position()).collect();
     let measured: Vec<[f64; 3]> = rows.iter().map(|&k| points[k]).collect();
     let registration = register_points(&measured, &model_points)?.transform;
-    let mut used = Vec::with_capacity(rows.len());
-    let mut thetas = Vec::with_capacity(rows.len());
-    for (j, &k) in rows.iter().enumerate() {
-        let seen = registration.apply(points[k]);
-        let pose = Pose::new(seen[0], seen[1], seen[2], start_poses[j].theta);
-        match model.ikm(&pose) {
-            Ok(_) => {
-                used.push(k);
-                thetas.push(start_poses[j].theta);
+    let t0 = registration.translation;
+    let mut x0 = selection.extract(nominal);
+    x0.extend_from_slice(&[0.0, 0.0, 0.0, t0.x, t0.y, t0.z]);
+    let new_problem = |used: &[usize]| {
+        let used_points: Vec<[f64; 3]> = used.iter().map(|&k| points[k]).collect();
+        InverseProblem::new(
+            nominal,
+            nominal,
+            selection,
+            used.iter().map(|&k| joints[k]).collect(),
+            &used_points,
+            registration.rotation,
+        )
+    };
+    // Usually the nominal IKM reaches every registered point at its nominal theta: then one
+    // batch evaluation of the residuals over every row both shows it and gives the residuals
+    // at the start. Only when it fails are the rows tried one by one, to find those that wait.
+    let start_thetas: Vec<f64> = start_poses.iter().map(|p| p.theta).collect();
+    let every_row = new_problem(&rows);
+    let reached_by_all = every_row.context(&x0).ok().and_then(|context| {
+        let mut residuals = vec![0.0; 4 * rows.len()];
+        every_row
+            .residuals(&context, 0..rows.len(), &start_thetas, &mut residuals)
+            .ok()
+            .map(|()| residuals)
+    });
+    let (mut used, mut thetas) = if reached_by_all.is_some() {
+        (rows.clone(), start_thetas.clone())
+    } else {
+        (
+            Vec::with_capacity(rows.len()),
+            Vec::with_capacity(rows.len()),
+        )
+    };
+    if reached_by_all.is_none() {
+        for (j, &k) in rows.iter().enumerate() {
+            let seen = registration.apply(points[k]);
+            let pose = Pose::new(seen[0], seen[1], seen[2], start_poses[j].theta);
+            match model.ikm(&pose) {
+                Ok(_) => {
+                    used.push(k);
+                    thetas.push(start_poses[j].theta);
+                }
+                Err(e) => pending.push(ExcludedRow {
+                    index: k,
+                    id: campaign.id(k),
+                    kind: Exclusion::OutOfReach,
+                    reason: format!(
+                        "the registered point is out of reach of the nominal IKM at its nominal theta: {e}"
+                    ),
+                }),
             }
-            Err(e) => pending.push(ExcludedRow {
-                index: k,
-                id: campaign.id(k),
-                kind: Exclusion::OutOfReach,
-                reason: format!(
-                    "the registered point is out of reach of the nominal IKM at its nominal theta: {e}"
-                ),
-            }),
         }
     }
     pending.sort_by_key(|e| e.index);
@@ -253,33 +287,27 @@ pub(crate) fn fit_inverse(
             parameters: ns + used.len(),
         });
     }
-    let used_points: Vec<[f64; 3]> = used.iter().map(|&k| points[k]).collect();
-    let problem = InverseProblem::new(
-        nominal,
-        nominal,
-        selection,
-        used.iter().map(|&k| joints[k]).collect(),
-        &used_points,
-        registration.rotation,
-    );
-    let t0 = registration.translation;
-    let mut x0 = selection.extract(nominal);
-    x0.extend_from_slice(&[0.0, 0.0, 0.0, t0.x, t0.y, t0.z]);
-
     let columns = with_frame_columns(selection);
-    let mut residuals = vec![0.0; m];
-    let context = problem
-        .context(&x0)
-        .map_err(|_| IdentifyError::NotEvaluable {
-            stage,
-            what: "the nominal geometry",
-        })?;
-    problem
-        .residuals(&context, 0..used.len(), &thetas, &mut residuals)
-        .map_err(|_| IdentifyError::NotEvaluable {
-            stage,
-            what: "the IKM at the registered points",
-        })?;
+    let (problem, residuals) = match reached_by_all {
+        Some(residuals) => (every_row, residuals),
+        None => {
+            let problem = new_problem(&used);
+            let mut residuals = vec![0.0; m];
+            let context = problem
+                .context(&x0)
+                .map_err(|_| IdentifyError::NotEvaluable {
+                    stage,
+                    what: "the nominal geometry",
+                })?;
+            problem
+                .residuals(&context, 0..used.len(), &thetas, &mut residuals)
+                .map_err(|_| IdentifyError::NotEvaluable {
+                    stage,
+                    what: "the IKM at the registered points",
+                })?;
+            (problem, residuals)
+        }
+    };
     let before = ResidualStats::of(&residuals);
     let identifiability_before = if analyse {
         let information = reduced_information(&problem, &x0, &thetas, &residuals, &Loss::Squared)
@@ -669,10 +697,12 @@ fn solve_in_rounds(
     if report.termination == Termination::InitialEvaluationFailed {
         return (x, thetas, report, 0);
     }
+    // The residuals at (x, thetas), as the round left them: each point's cost for the scan.
+    let mut residuals = first.residuals;
     let mut reseated_thetas = 0;
     loop {
         let remaining = budget.saturating_sub(report.iterations);
-        let changed = reseat_thetas(problem, &x, &mut thetas);
+        let changed = reseat_thetas(problem, &x, &mut thetas, &residuals);
         reseated_thetas += changed;
         let resume = changed > 0 || report.termination == Termination::MaxIterations;
         if !resume || remaining == 0 {
@@ -688,22 +718,29 @@ fn solve_in_rounds(
         // The first entry repeats the last cost of the previous round (or the cost after the
         // rescan, which is lower).
         report.continue_with(&next.report, 1);
-        (x, thetas) = (next.shared, next.private);
+        (x, thetas, residuals) = (next.shared, next.private, next.residuals);
     }
     (x, thetas, report, reseated_thetas)
 }
 
 /// Scans every theta over a full turn at the current K and frame and moves those whose best
 /// fit is much better than their current one. Returns how many moved.
-fn reseat_thetas(problem: &InverseProblem<'_>, x: &[f64], thetas: &mut [f64]) -> usize {
+///
+/// `residuals` are the problem's residuals at (x, thetas), as the solve returned them: each
+/// point's current cost is the sum of its block's squares, the cost the solve minimised, so
+/// that no point's IKM is evaluated again to find it.
+fn reseat_thetas(
+    problem: &InverseProblem<'_>,
+    x: &[f64],
+    thetas: &mut [f64],
+    residuals: &[f64],
+) -> usize {
     let Some(context) = problem.context_at(x) else {
         return 0;
     };
-    let costs: Vec<f64> = (0..problem.points())
-        .map(|k| {
-            let p = problem.position(&context, k);
-            problem.point_cost(&context, &p, thetas[k], k)
-        })
+    let costs: Vec<f64> = residuals
+        .chunks_exact(problem.rows_per_block())
+        .map(|block| block.iter().map(|r| r * r).sum())
         .collect();
     let mut sorted = costs.clone();
     sorted.sort_by(f64::total_cmp);
