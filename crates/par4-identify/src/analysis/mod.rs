@@ -20,14 +20,14 @@ pub use identifiability::{DEFAULT_RANK_RCOND, Identifiability, NullCombination};
 pub use statistics::{chi_square_upper_tail, f_distribution_upper_tail};
 pub use uncertainty::Uncertainty;
 
-use faer::MatRef;
+use faer::{Mat, MatRef};
 use par4_model::{Geometry, ParameterKind};
 
 use crate::ParameterSelection;
 use crate::problem::point_noise::PointNoise;
 use crate::problem::position::FRAME_PARAMETER_NAMES;
 use identifiability::identifiability_from;
-use spectrum::{normal_svd, scaled_svd};
+use spectrum::{ScaledSvd, normal_svd, scaled_svd};
 use uncertainty::{
     uncertainty_from, uncertainty_from_rss, uncertainty_predicted, uncertainty_sandwich,
 };
@@ -94,13 +94,16 @@ pub fn analyse_identifiability(
     geometry: &Geometry,
     rcond: f64,
 ) -> Identifiability {
-    identifiability_from(
-        scaled_svd(jacobian).as_ref(),
-        jacobian.ncols(),
-        columns,
-        geometry,
-        rcond,
-    )
+    // A full-rank Jacobian needs only its singular values (see `full_rank_singular_values`).
+    let svd = match spectrum::full_rank_singular_values(jacobian, rcond) {
+        Some((scales, singular_values)) => Some(ScaledSvd {
+            scales,
+            singular_values,
+            v: Mat::new(),
+        }),
+        None => scaled_svd(jacobian),
+    };
+    identifiability_from(svd.as_ref(), jacobian.ncols(), columns, geometry, rcond)
 }
 
 /// Identifiability and uncertainty at a solution, from one SVD of the scaled Jacobian.
