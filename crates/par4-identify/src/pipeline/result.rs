@@ -387,6 +387,10 @@ impl InverseIdentification {
     }
 }
 
+/// Rows per task of the warm FKM in [`assemble_each`]: a campaign of a hundred points is
+/// split between two cores, and a task's lane kernel outweighs its scheduling.
+const WARM_FKM_CHUNK: usize = 64;
+
 /// The FKM of every row under `geometry`, the rows `used_rows[j]` started from `poses[j]`,
 /// the others cold.
 pub(crate) fn assemble_each(
@@ -400,6 +404,20 @@ pub(crate) fn assemble_each(
     for (j, &k) in used_rows.iter().enumerate() {
         if let Some(slot) = guesses.get_mut(k) {
             *slot = Some(poses[j]);
+        }
+    }
+    // Every row with its guess (the usual case): the lane kernels of the warm FKM, which give
+    // `fkm`'s result on each, a chunk of rows per task. When a row has no guess or some chunk
+    // fails, every row takes the scalar path below, which says why each one fails.
+    if let Some(warm) = guesses.iter().copied().collect::<Option<Vec<Pose>>>() {
+        let mut found = vec![NAN_POSE; joints.len()];
+        let assembled = found
+            .par_chunks_mut(WARM_FKM_CHUNK)
+            .zip(joints.par_chunks(WARM_FKM_CHUNK))
+            .zip(warm.par_chunks(WARM_FKM_CHUNK))
+            .try_for_each(|((out, q), guess)| model.fkm_batch(q, guess, out));
+        if assembled.is_ok() {
+            return found.into_iter().map(Ok).collect();
         }
     }
     joints

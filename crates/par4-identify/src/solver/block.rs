@@ -811,6 +811,7 @@ pub fn levenberg_marquardt_block<P: BlockSparseProblem + ?Sized>(
         residuals_trial: vec![0.0; m],
         refine: refine_private,
         trial_before_refinement: f64::NAN,
+        trial_ss: f64::NAN,
         accepted_ss: f64::NAN,
         loss: options.loss,
     };
@@ -844,6 +845,8 @@ struct Block<'a, P: ?Sized> {
     refine: bool,
     /// The sum of squares of the last trial before its refinement.
     trial_before_refinement: f64,
+    /// The cost of the last trial, after its refinement: that of the residuals `accept` takes.
+    trial_ss: f64,
     accepted_ss: f64,
     /// The loss of each block's residuals as a whole.
     loss: Loss,
@@ -1057,6 +1060,7 @@ impl<P: BlockSparseProblem + ?Sized> Backend for Block<'_, P> {
         }
         let (before, after) = self.evaluate(x)?;
         self.trial_before_refinement = before;
+        self.trial_ss = after;
         Ok(after)
     }
 
@@ -1077,7 +1081,9 @@ impl<P: BlockSparseProblem + ?Sized> Backend for Block<'_, P> {
     fn accept(&mut self) {
         std::mem::swap(&mut self.private, &mut self.private_trial);
         std::mem::swap(&mut self.residuals, &mut self.residuals_trial);
-        let after = block_cost(&self.loss, self.rows, &self.residuals);
+        // The trial's cost, computed when it was evaluated: with refinement on, the cost of
+        // these very residuals (`block_cost`); without, it is not read again.
+        let after = self.trial_ss;
         if self.refine {
             let step_gain = self.accepted_ss - self.trial_before_refinement;
             let refinement_gain = self.trial_before_refinement - after;
