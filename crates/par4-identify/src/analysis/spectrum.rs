@@ -52,17 +52,21 @@ pub(super) fn scaled_svd(jacobian: MatRef<'_, f64>) -> Option<ScaledSvd> {
 /// in particular for rank-deficient selections, the caller falls back to the QR route.
 fn gram_svd(jacobian: MatRef<'_, f64>, scales: &[f64]) -> Option<ScaledSvd> {
     let (m, n) = (jacobian.nrows(), jacobian.ncols());
+    // The lower triangle only: the eigensolver reads no other (Side::Lower).
     let mut gram = Mat::<f64>::zeros(n, n);
-    faer::linalg::matmul::matmul(
+    faer::linalg::matmul::triangular::matmul(
         gram.as_mut(),
+        faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
         faer::Accum::Replace,
         jacobian.transpose(),
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
         jacobian,
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
         1.0,
         faer::Par::Seq,
     );
     for j in 0..n {
-        for i in 0..n {
+        for i in j..n {
             gram[(i, j)] /= scales[i] * scales[j];
         }
     }

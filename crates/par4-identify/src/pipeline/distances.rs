@@ -18,8 +18,9 @@ use crate::problem::distance::DistanceProblem;
 use crate::problem::distance_streamed::StreamedDistanceProblem;
 use crate::problem::fkm_each;
 use crate::solver::{
-    LeastSquaresProblem, NormalEquationsProblem, NormalEquationsWorkspace, Termination,
-    correct_linearisation, levenberg_marquardt, levenberg_marquardt_normal_equations,
+    LeastSquaresProblem, LmWorkspace, NormalEquationsProblem, NormalEquationsWorkspace,
+    Termination, correct_linearisation, levenberg_marquardt_normal_equations,
+    levenberg_marquardt_with_workspace,
 };
 use crate::{Campaign, ExcludedRow, Exclusion, IdentifyError, RowFailure, Stage, register_points};
 
@@ -215,16 +216,30 @@ impl<'a> Engine<'a> {
         let identified = |x: &[f64]| selection.geometry(&before.nominal.to_extended_vector(), x);
         let (solution, measured) = match &mut self {
             Self::Dense { problem, jacobian } => {
-                let result = levenberg_marquardt(problem, &x0, &options.solver);
+                // The solver works in the engine's Jacobian buffer, which then takes the
+                // Jacobian at the solution: one buffer of pairs x parameters, not three.
+                let (m, n) = (problem.residual_count(), problem.parameter_count());
+                let mut workspace =
+                    LmWorkspace::with_jacobian(m, n, std::mem::replace(jacobian, Mat::new()));
+                let result = levenberg_marquardt_with_workspace(
+                    problem,
+                    &x0,
+                    &options.solver,
+                    &mut workspace,
+                );
                 let geometry = identified(&result.x)?;
                 // Re-evaluated at the solution so that poses, residuals and Jacobian all
                 // belong to it (the problem's memo makes this free in the usual case).
-                let mut residuals = vec![0.0; problem.residual_count()];
+                let mut residuals = vec![0.0; m];
                 let evaluated = problem.residuals(&result.x, &mut residuals).is_ok()
-                    && problem.jacobian(&result.x, jacobian.as_mut()).is_ok();
+                    && problem
+                        .jacobian(&result.x, workspace.jacobian_mut())
+                        .is_ok();
                 if !evaluated {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
                 }
+                let noise = problem.point_noise_from_jacobian(workspace.jacobian());
+                let mut jacobian = workspace.jacobian_mut();
                 // After a robust fit the analysis sees the solver's corrected linearisation:
                 // rows and residuals weighted by the IRLS weights rho'(s) at the solution.
                 let mut weighted_residuals = residuals.clone();
@@ -239,7 +254,7 @@ impl<'a> Engine<'a> {
                 let (identifiability, uncertainty) = analyse_solution_propagated(
                     jacobian.as_ref(),
                     &weighted_residuals,
-                    &problem.point_noise(),
+                    &noise,
                     &selection.columns(),
                     &geometry,
                     rcond,

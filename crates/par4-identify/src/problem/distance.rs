@@ -1,7 +1,7 @@
 //! The distance problem of eq. 19: r_k(K) = D^n_k(K) - D^r_k over the measured pairs, with the
 //! dense pairs x parameters Jacobian dr_k/dK = u_k^T (dp_a/dK - dp_b/dK).
 
-use faer::{Mat, MatMut};
+use faer::{Mat, MatMut, MatRef};
 use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose};
 
 use super::measured_distances;
@@ -127,6 +127,95 @@ impl<'a> DistanceProblem<'a> {
         self.tracker.last_failure()
     }
 
+    /// [`Self::point_noise`] from `jacobian`, this problem's (uncorrected) Jacobian at the
+    /// last linearisation: C = G^T J, 3 rows per point, is accumulated pair by pair from the
+    /// rows of J already formed, and the coupling is sum over the points of C_a^T C_a. The same sum as from the
+    /// sensitivities, in another order, without forming each pair's row a second time
+    /// (twice per pair, once from each end): for all pairs of campaign_a the sensitivity route
+    /// costs more than the solve's Jacobian.
+    pub(crate) fn point_noise_from_jacobian(&self, jacobian: MatRef<'_, f64>) -> PointNoise {
+        let n = self.selection.len();
+        debug_assert_eq!(jacobian.shape(), (self.pairs.len(), n));
+        // The measured unit vector of every pair, zero (and not counted) where the two
+        // measured points coincide, whose distance has no direction.
+        let mut trace = 0.0;
+        let measured_directions: Vec<[f64; 3]> = self
+            .pairs
+            .iter()
+            .map(|&(a, b)| {
+                let (pa, pb) = (self.points[a], self.points[b]);
+                let d = point_distance(pa, pb);
+                if d > 0.0 {
+                    trace += 2.0;
+                    [
+                        (pa[0] - pb[0]) / d,
+                        (pa[1] - pb[1]) / d,
+                        (pa[2] - pb[2]) / d,
+                    ]
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect();
+        // C_a = sum_k G_k,a^T J_k, per point a three rows of n (row-major, stride
+        // EXTENDED_PARAMETER_COUNT). The rows of J are gathered a block of pairs at a time from
+        // its columns (as `jacobian` writes them), so that every update is a contiguous run of
+        // n entries.
+        const STRIDE: usize = EXTENDED_PARAMETER_COUNT;
+        let rows = 3 * self.points.len();
+        let mut c = vec![0.0; rows * STRIDE];
+        let mut block_rows = [[0.0; STRIDE]; PAIRS_PER_BLOCK];
+        for (block, (pairs, directions)) in self
+            .pairs
+            .chunks(PAIRS_PER_BLOCK)
+            .zip(measured_directions.chunks(PAIRS_PER_BLOCK))
+            .enumerate()
+        {
+            let start = block * PAIRS_PER_BLOCK;
+            for j in 0..n {
+                let column = jacobian.col(j).subrows(start, pairs.len());
+                for (row, &value) in block_rows.iter_mut().zip(column.iter()) {
+                    row[j] = value;
+                }
+            }
+            for ((&(a, b), w), row) in pairs.iter().zip(directions).zip(&block_rows) {
+                let row = &row[..n];
+                for (r, &wr) in w.iter().enumerate() {
+                    let at_a = (3 * a + r) * STRIDE;
+                    for (entry, &v) in c[at_a..at_a + n].iter_mut().zip(row) {
+                        *entry += wr * v;
+                    }
+                    let at_b = (3 * b + r) * STRIDE;
+                    for (entry, &v) in c[at_b..at_b + n].iter_mut().zip(row) {
+                        *entry -= wr * v;
+                    }
+                }
+            }
+        }
+        // J^T G G^T J = C^T C = sum_a C_a^T C_a: the lower triangle by one product, mirrored.
+        let c = MatRef::from_row_major_slice_with_stride(&c, rows, n, STRIDE);
+        let mut lower = Mat::<f64>::zeros(n, n);
+        faer::linalg::matmul::triangular::matmul(
+            lower.as_mut(),
+            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+            faer::Accum::Replace,
+            c.transpose(),
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            c,
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            1.0,
+            faer::Par::Seq,
+        );
+        let mut coupling = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                coupling[i * n + j] = lower[(i, j)];
+                coupling[j * n + i] = lower[(i, j)];
+            }
+        }
+        PointNoise { coupling, trace }
+    }
+
     /// How the noise of the measured points reaches the residuals, at the linearisation of
     /// the last Jacobian.
     pub(crate) fn point_noise(&self) -> PointNoise {
@@ -142,6 +231,11 @@ impl<'a> DistanceProblem<'a> {
 impl LeastSquaresProblem for DistanceProblem<'_> {
     fn residual_count(&self) -> usize {
         self.pairs.len()
+    }
+
+    /// Every row is formed and written, zero rows included.
+    fn writes_every_jacobian_entry(&self) -> bool {
+        true
     }
 
     fn parameter_count(&self) -> usize {
@@ -338,6 +432,64 @@ mod point_noise_tests {
                         "({i}, {j}): {got} vs {expected} (finite differences)"
                     );
                 }
+            }
+        }
+
+        /// The coupling accumulated from the rows of the Jacobian (the analysis's route)
+        /// equals the one formed again from the sensitivities, for consecutive and all pairs,
+        /// with and without a pair whose measured points coincide (no direction, not counted).
+        #[test]
+        fn coupling_from_the_jacobian_equals_the_one_from_the_sensitivities(
+            offsets in proptest::collection::vec(
+                (-120.0..120.0f64, -120.0..120.0f64, -60.0..60.0f64, -20.0..20.0f64,
+                 -0.05..0.05f64, -0.05..0.05f64, -0.05..0.05f64),
+                9,
+            ),
+            all in any::<bool>(),
+            coincident in any::<bool>(),
+        ) {
+            let geometry = Geometry::par4_nominal();
+            let model = geometry.kinematics();
+            let poses: Vec<Pose> = offsets
+                .iter()
+                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
+                .collect();
+            let joints: Vec<_> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+            let mut points: Vec<[f64; 3]> = poses
+                .iter()
+                .zip(&offsets)
+                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
+                .collect();
+            if coincident {
+                points[1] = points[0];
+            }
+            let campaign = Campaign::new(joints, points).unwrap();
+            let count = offsets.len();
+            let pairs: Vec<(usize, usize)> = if all {
+                (0..count).flat_map(|a| (a + 1..count).map(move |b| (a, b))).collect()
+            } else {
+                (0..count - 1).map(|k| (k, k + 1)).collect()
+            };
+            let selection = ParameterSelection::paper_default();
+            let n = selection.len();
+            let mut problem = DistanceProblem::new(&geometry, &selection, &campaign, poses, &pairs);
+            let x = selection.extract(&geometry);
+            let mut residuals = vec![0.0; pairs.len()];
+            let mut jacobian = faer::Mat::<f64>::zeros(pairs.len(), n);
+            problem.residuals(&x, &mut residuals).unwrap();
+            problem.jacobian(&x, jacobian.as_mut()).unwrap();
+            let from_sensitivities = problem.point_noise();
+            let from_jacobian = problem.point_noise_from_jacobian(jacobian.as_ref());
+            let expected_trace = if coincident { 2 * pairs.len() - 2 } else { 2 * pairs.len() };
+            prop_assert_eq!(from_sensitivities.trace, expected_trace as f64);
+            prop_assert_eq!(from_jacobian.trace, from_sensitivities.trace);
+            let scale = from_sensitivities.coupling.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            prop_assert!(scale > 0.0);
+            for (k, (a, b)) in from_jacobian.coupling.iter().zip(&from_sensitivities.coupling).enumerate() {
+                prop_assert!(
+                    (a - b).abs() <= 1e-12 * scale,
+                    "({}, {}): {a} from the Jacobian, {b} from the sensitivities", k / n, k % n
+                );
             }
         }
     }

@@ -36,6 +36,12 @@ pub trait LeastSquaresProblem {
     fn residual_block_size(&self) -> usize {
         1
     }
+    /// True when [`Self::jacobian`] writes every entry of the Jacobian, so the solver need not
+    /// zero it first (for all pairs of campaign_a the zeroing is a 1.26 MB fill per
+    /// iteration). Default false.
+    fn writes_every_jacobian_entry(&self) -> bool {
+        false
+    }
 }
 
 /// The outcome of [`levenberg_marquardt`].
@@ -84,6 +90,43 @@ impl LmWorkspace {
             block_cost: Vec::new(),
             block_cost_trial: Vec::new(),
         }
+    }
+
+    /// [`Self::new`] with `jacobian` (m x n, any contents) as the Jacobian buffer, so that a
+    /// caller that already holds one does not allocate and zero a second.
+    ///
+    /// # Panics
+    /// If `jacobian` is not `residual_count x parameter_count`.
+    pub(crate) fn with_jacobian(
+        residual_count: usize,
+        parameter_count: usize,
+        jacobian: Mat<f64>,
+    ) -> Self {
+        let (m, n) = (residual_count, parameter_count);
+        assert_eq!(jacobian.shape(), (m, n), "the Jacobian buffer's shape");
+        Self {
+            m,
+            core: Core::new(n),
+            residuals: vec![0.0; m],
+            residuals_trial: vec![0.0; m],
+            jacobian,
+            compressor: Compressor::new(m, n),
+            solver: StepSolver::new(n),
+            corrected: Vec::new(),
+            block_cost: Vec::new(),
+            block_cost_trial: Vec::new(),
+        }
+    }
+
+    /// The Jacobian buffer, for a caller that evaluates one more Jacobian after the run (at
+    /// the solution, for the analysis) without a buffer of its own.
+    pub(crate) fn jacobian_mut(&mut self) -> faer::MatMut<'_, f64> {
+        self.jacobian.as_mut()
+    }
+
+    /// The Jacobian buffer, as [`Self::jacobian_mut`] left it.
+    pub(crate) fn jacobian(&self) -> faer::MatRef<'_, f64> {
+        self.jacobian.as_ref()
     }
 
     /// The `(residual_count, parameter_count)` this workspace is sized for.
@@ -204,12 +247,16 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
     }
 
     fn linearise(&mut self, x: &[f64], column_norms: &mut [f64]) -> bool {
-        self.jacobian.fill(0.0);
-        let jac_ok = self.problem.jacobian(x, self.jacobian.as_mut()).is_ok();
-        if !jac_ok || !all_finite(self.jacobian.as_ref()) {
+        if !self.problem.writes_every_jacobian_entry() {
+            self.jacobian.fill(0.0);
+        }
+        if self.problem.jacobian(x, self.jacobian.as_mut()).is_err() {
             return false;
         }
         if !self.loss.is_squared() {
+            if !all_finite(self.jacobian.as_ref()) {
+                return false;
+            }
             self.corrected.copy_from_slice(self.residuals);
             correct_linearisation(
                 &self.loss,
@@ -218,8 +265,20 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
                 self.jacobian.as_mut(),
             );
         }
+        // With the squared loss the finiteness check rides on the column norms: a finite sum
+        // of squares has finite entries, and only a column whose sum is not finite is
+        // scanned, so each entry is read once instead of twice.
+        let squared = self.loss.is_squared();
         for (j, norm) in column_norms.iter_mut().enumerate() {
-            *norm = column_norm(self.jacobian.col_as_slice(j));
+            let column = self.jacobian.col_as_slice(j);
+            *norm = if squared {
+                match finite_column_norm(column) {
+                    Some(value) => value,
+                    None => return false,
+                }
+            } else {
+                column_norm(column)
+            };
         }
         true
     }
@@ -279,6 +338,19 @@ impl<P: LeastSquaresProblem + ?Sized> Backend for Dense<'_, P> {
     }
 }
 
+/// The norm of a column ([`column_norm`]), or None if some entry is not finite.
+fn finite_column_norm(column: &[f64]) -> Option<f64> {
+    let norm = column_norm(column);
+    if norm.is_finite() || column.iter().all(|v| v.is_finite()) {
+        // A finite norm is a finite sum of squares (or its rescaled form), which a NaN or
+        // infinite entry would have spoilt; an infinite norm of finite entries is an overflow
+        // that the step's safeguards handle as before.
+        Some(norm)
+    } else {
+        None
+    }
+}
+
 /// Triggs' correction of every block of `size` residuals: `residuals` (the uncorrected ones on
 /// entry) and the rows of `jacobian` become `r~` and `J~` (see [`Loss::corrector`]).
 pub(crate) fn correct_linearisation(
@@ -316,5 +388,25 @@ pub(crate) fn robust_cost(loss: &Loss, size: usize, residuals: &[f64], costs: &m
         f64::INFINITY
     } else {
         total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{column_norm, finite_column_norm};
+
+    #[test]
+    fn finite_column_norm_refuses_exactly_the_columns_with_a_non_finite_entry() {
+        assert_eq!(finite_column_norm(&[3.0, 4.0]), Some(5.0));
+        assert_eq!(finite_column_norm(&[]), Some(0.0));
+        assert_eq!(finite_column_norm(&[1.0, f64::NAN, 2.0]), None);
+        assert_eq!(finite_column_norm(&[f64::INFINITY, 1.0]), None);
+        assert_eq!(finite_column_norm(&[1.0, f64::NEG_INFINITY]), None);
+        // Finite entries whose sum of squares overflows keep their (rescaled) norm.
+        let big = [3e200, 4e200];
+        assert_eq!(finite_column_norm(&big), Some(column_norm(&big)));
+        assert!((column_norm(&big) / 5e200 - 1.0).abs() < 1e-15);
+        let huge = [f64::MAX, f64::MAX];
+        assert_eq!(finite_column_norm(&huge), Some(column_norm(&huge)));
     }
 }

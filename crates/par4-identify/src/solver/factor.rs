@@ -525,11 +525,16 @@ impl Compressor {
             1.0,
             PAR,
         );
-        matmul(
+        // Only the lower triangle of J^T J: the Cholesky certification and the eigensolver
+        // read no other, and it halves the product (all pairs: 7140 x 22, every iteration).
+        faer::linalg::matmul::triangular::matmul(
             self.gram.gram.as_mut(),
+            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
             Accum::Replace,
             jac.rb().transpose(),
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
             jac.rb(),
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
             1.0,
             PAR,
         );
