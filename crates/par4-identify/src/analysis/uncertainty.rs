@@ -152,21 +152,36 @@ fn sandwich(svd: &ScaledSvd, n: usize, noise: &PointNoise, rcond: f64) -> (Vec<V
         .flat_map(|i| (0..n).map(move |j| (i, j)))
         .map(|(i, j)| inverse[i][j] * coupling(j, i))
         .sum();
-    let product: Vec<Vec<f64>> = (0..n)
-        .map(|i| {
-            (0..n)
-                .map(|j| (0..n).map(|k| inverse[i][k] * coupling(k, j)).sum())
-                .collect()
-        })
-        .collect();
-    let shape = (0..n)
-        .map(|i| {
-            (0..n)
-                .map(|j| (0..n).map(|k| product[i][k] * inverse[k][j]).sum::<f64>())
-                .collect()
-        })
-        .collect();
-    (shape, absorbed)
+    (sandwich_product(&inverse, &noise.coupling), absorbed)
+}
+
+/// `A B A` for a symmetric n x n `a` (rows) and `b` (row-major), by two faer products: the
+/// same sums as the triple loops, several times cheaper for n = 22.
+fn sandwich_product(a: &[Vec<f64>], b: &[f64]) -> Vec<Vec<f64>> {
+    let n = a.len();
+    let a = faer::Mat::from_fn(n, n, |i, j| a[i][j]);
+    let b = faer::MatRef::from_row_major_slice(b, n, n);
+    let mut product = faer::Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        product.as_mut(),
+        faer::Accum::Replace,
+        a.as_ref(),
+        b,
+        1.0,
+        faer::Par::Seq,
+    );
+    let mut shape = faer::Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        shape.as_mut(),
+        faer::Accum::Replace,
+        product.as_ref(),
+        a.as_ref(),
+        1.0,
+        faer::Par::Seq,
+    );
+    (0..n)
+        .map(|i| (0..n).map(|j| shape[(i, j)]).collect())
+        .collect()
 }
 
 fn undetermined(n: usize, sigma: Option<f64>, degrees_of_freedom: usize) -> Uncertainty {
@@ -217,5 +232,58 @@ fn finish(
         covariance,
         correlation,
         strong_correlations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sandwich_product;
+
+    /// The faer products give the triple loops' `A B A` (up to rounding), for a symmetric A
+    /// and a B that is not symmetric, so that the order of the factors is checked too.
+    #[test]
+    fn sandwich_product_equals_the_triple_loops() {
+        for n in [1, 3, 22, 29] {
+            let a: Vec<Vec<f64>> = (0..n)
+                .map(|i| {
+                    (0..n)
+                        .map(|j| {
+                            ((i * j + i + j) % 7) as f64 - 2.5 + if i == j { 9.0 } else { 0.0 }
+                        })
+                        .collect()
+                })
+                .collect();
+            let b: Vec<f64> = (0..n * n).map(|k| ((k * 13) % 11) as f64 - 4.0).collect();
+            let product: Vec<Vec<f64>> = (0..n)
+                .map(|i| {
+                    (0..n)
+                        .map(|j| (0..n).map(|k| a[i][k] * b[k * n + j]).sum())
+                        .collect()
+                })
+                .collect();
+            let expected: Vec<Vec<f64>> = (0..n)
+                .map(|i| {
+                    (0..n)
+                        .map(|j| (0..n).map(|k| product[i][k] * a[k][j]).sum::<f64>())
+                        .collect()
+                })
+                .collect();
+            let got = sandwich_product(&a, &b);
+            let scale = expected
+                .iter()
+                .flatten()
+                .fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0);
+            for i in 0..n {
+                for j in 0..n {
+                    assert!(
+                        (got[i][j] - expected[i][j]).abs() <= 1e-13 * scale,
+                        "n = {n}, ({i}, {j}): {} vs {}",
+                        got[i][j],
+                        expected[i][j]
+                    );
+                }
+            }
+        }
     }
 }
