@@ -77,17 +77,21 @@ fn gram_svd(jacobian: MatRef<'_, f64>, scales: &[f64]) -> Option<ScaledSvd> {
 /// `D^-1 J^T J D^-1`, the Gram matrix of the scaled Jacobian.
 fn scaled_gram(jacobian: MatRef<'_, f64>, scales: &[f64]) -> Mat<f64> {
     let n = jacobian.ncols();
+    // The lower triangle only: the eigensolvers read no other (Side::Lower).
     let mut gram = Mat::<f64>::zeros(n, n);
-    faer::linalg::matmul::matmul(
+    faer::linalg::matmul::triangular::matmul(
         gram.as_mut(),
+        faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
         faer::Accum::Replace,
         jacobian.transpose(),
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
         jacobian,
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
         1.0,
         faer::Par::Seq,
     );
     for j in 0..n {
-        for i in 0..n {
+        for i in j..n {
             gram[(i, j)] /= scales[i] * scales[j];
         }
     }
