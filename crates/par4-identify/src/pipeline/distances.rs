@@ -106,6 +106,20 @@ impl<'a> Engine<'a> {
         pairs: &'a [(usize, usize)],
         options: &'a IdentifyOptions,
     ) -> Self {
+        Self::with_buffer(geometry, campaign, poses, pairs, options, None)
+    }
+
+    /// [`Engine::new`], taking over the Jacobian buffer of an engine of the same campaign,
+    /// pairs and selection instead of allocating one (pairs x parameters, 1.26 MB for all
+    /// pairs of 120 points): the dense problem writes every entry before it is read.
+    fn with_buffer(
+        geometry: &Geometry,
+        campaign: &'a Campaign,
+        poses: Vec<Pose>,
+        pairs: &'a [(usize, usize)],
+        options: &'a IdentifyOptions,
+        buffer: Option<Mat<f64>>,
+    ) -> Self {
         let selection = &options.selection;
         if options
             .distance_solver
@@ -115,10 +129,23 @@ impl<'a> Engine<'a> {
                 geometry, selection, campaign, poses, pairs,
             ))
         } else {
+            let (m, n) = (pairs.len(), selection.len());
+            let jacobian = match buffer {
+                Some(buffer) if buffer.nrows() == m && buffer.ncols() == n => buffer,
+                _ => Mat::zeros(m, n),
+            };
             Self::Dense {
                 problem: DistanceProblem::new(geometry, selection, campaign, poses, pairs),
-                jacobian: Mat::zeros(pairs.len(), selection.len()),
+                jacobian,
             }
+        }
+    }
+
+    /// The Jacobian buffer of a dense engine, for [`Engine::with_buffer`].
+    fn into_buffer(self) -> Option<Mat<f64>> {
+        match self {
+            Self::Dense { jacobian, .. } => Some(jacobian),
+            Self::Streamed(_) => None,
         }
     }
 
@@ -351,8 +378,15 @@ fn assembled(
     };
     let (first, inverse_stage) = match first_stage {
         Some((Some((geometry, poses)), stage)) => (
-            Engine::new(&geometry, campaign, poses, pairs, options)
-                .solve(&geometry, &before, campaign, pairs, options),
+            Engine::with_buffer(
+                &geometry,
+                campaign,
+                poses,
+                pairs,
+                options,
+                at_nominal.into_buffer(),
+            )
+            .solve(&geometry, &before, campaign, pairs, options),
             Some(stage),
         ),
         Some((None, stage)) => (
