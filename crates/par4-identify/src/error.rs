@@ -362,6 +362,20 @@ pub enum IdentifyError {
         /// The worst shots, worst first: those already left out and those still failing.
         worst: Vec<FlaggedShot>,
     },
+    /// Model selection: neither candidate model could be fitted to the campaign.
+    #[error(
+        "no candidate model could be fitted: the paper's model ({paper_parameters} parameters): {paper}; the extended model ({extended_parameters} parameters): {extended}"
+    )]
+    NoCandidateFitted {
+        /// Parameters of the paper's candidate.
+        paper_parameters: usize,
+        /// Why its fit failed.
+        paper: Box<IdentifyError>,
+        /// Parameters of the extended candidate.
+        extended_parameters: usize,
+        /// Why its fit failed.
+        extended: Box<IdentifyError>,
+    },
     /// A model that cannot be evaluated at all at a stage (not at one row: an invalid
     /// geometry, a registration that fails).
     #[error("{stage}: {what} cannot be evaluated")]
@@ -384,7 +398,8 @@ impl IdentifyError {
             | Self::TooFewRows { .. }
             | Self::TooFewPairsLeft { .. }
             | Self::TooManyOutliers { .. }
-            | Self::NotEvaluable { .. } => true,
+            | Self::NotEvaluable { .. }
+            | Self::NoCandidateFitted { .. } => true,
             Self::Model { source, .. } | Self::Geometry(source) => source.is_numerical(),
             _ => false,
         }

@@ -115,15 +115,15 @@ pub use io::{
     read_measurements, read_numeric_columns, read_pairs, read_tracker_export,
 };
 pub use pipeline::{
-    CandidateEvaluation, CrossValidation, DEFAULT_LOSS_SCALE_MM, DEFAULT_MAX_OUTLIER_FRACTION,
-    DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, ExcludedRow, Exclusion, Formulation, Identification,
-    Identified, IdentifyOptions, IkmIdentification, InverseIdentification, InverseStage,
-    ModelChoice, ModelKind, ModelSelection, ModelSelectionOptions, Outlier, OutlierAction,
-    OutlierHandling, OutlierOptions, PositionDetails, PositionIdentification, Prediction,
-    ResidualStats, Restart, STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test,
-    fold_of, identify, identify_distances, identify_ikm, identify_inverse, identify_positions,
-    point_noise_covariance, point_noise_std, predict_distance_uncertainty, predict_distances,
-    select_model,
+    CandidateEvaluation, CandidateFailure, CrossValidation, DEFAULT_LOSS_SCALE_MM,
+    DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver, ExcludedRow,
+    Exclusion, Formulation, Identification, Identified, IdentifyOptions, IkmIdentification,
+    InverseIdentification, InverseStage, ModelChoice, ModelKind, ModelSelection,
+    ModelSelectionOptions, Outlier, OutlierAction, OutlierHandling, OutlierOptions,
+    PositionDetails, PositionIdentification, Prediction, ResidualStats, Restart,
+    STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test, fold_of, identify,
+    identify_distances, identify_ikm, identify_inverse, identify_positions, point_noise_covariance,
+    point_noise_std, predict_distance_uncertainty, predict_distances, select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;

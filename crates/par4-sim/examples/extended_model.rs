@@ -5,7 +5,8 @@
 //!
 //! `cargo run --release -p par4-sim --example extended_model -- RUNS PAIRS TILT...`
 //! (defaults: 200 runs, `consecutive`, tilts 0 0.05 0.1 0.3 1.0 deg; PAIRS `consecutive` or
-//! `all`). Prints one line per tilt.
+//! `all`). Prints one line per tilt; a run where one candidate's fit fails counts in that
+//! candidate's "fit failed" list and its figures come from the other candidate alone.
 
 use par4_identify::ModelSelectionOptions;
 use par4_sim::{
@@ -34,7 +35,7 @@ fn main() {
         "tilt_deg | auto chose extended | paper rms after (median, p95) | paper max after (median, p95) | \
          extended rms after (median, p95) | extended max after (median, p95) | cv rms paper / extended (median) | \
          tilt error rms (deg) | normalised tilt error rms | paper-parameter max errors extended (median mm, deg) | \
-         selection time (median s) | failed runs | Wald p < 0.01 / < 0.05 | mean Wald W (chi^2(2): 2) | extended chosen in runs"
+         selection time (median s) | failed runs | fit failed: paper / extended (runs) | Wald p < 0.01 / < 0.05 | mean Wald W (chi^2(2): 2) | held-out rows not assembled, paper / extended | extended chosen in runs"
     );
     for &tilt in &tilts {
         let mut config = SimulationConfig::default();
@@ -53,6 +54,8 @@ fn main() {
         let (mut lin, mut ang) = (Vec::new(), Vec::new());
         let (mut wald_01, mut wald_05, mut wald_sum, mut wald_n) = (0, 0, 0.0, 0usize);
         let mut chosen_runs = Vec::new();
+        let (mut paper_failed, mut extended_failed) = (Vec::new(), Vec::new());
+        let (mut paper_not_assembled, mut extended_not_assembled) = (0, 0);
         for run in 0..runs {
             let r = match model_selection_run(&config, &options, run) {
                 Ok(r) => r,
@@ -74,15 +77,29 @@ fn main() {
                 wald_01 += usize::from(p < 0.01);
                 wald_05 += usize::from(p < 0.05);
             }
-            paper_rms.push(r.paper.after_mm.rms);
-            paper_max.push(r.paper.after_mm.max);
-            ext_rms.push(r.extended.after_mm.rms);
-            ext_max.push(r.extended.after_mm.max);
-            cv_paper.push(r.paper.cross_validated_rms_mm);
-            cv_ext.push(r.extended.cross_validated_rms_mm);
+            for (model, error) in &r.failed {
+                eprintln!("tilt {tilt} run {run}: the {model} model's fit failed: {error}");
+                match *model {
+                    "paper" => paper_failed.push(run),
+                    _ => extended_failed.push(run),
+                }
+            }
             seconds.push(r.selection_seconds);
-            lin.push(r.extended.max_linear_error_mm);
-            ang.push(r.extended.max_angular_error_deg);
+            if let Some(paper) = &r.paper {
+                paper_rms.push(paper.after_mm.rms);
+                paper_max.push(paper.after_mm.max);
+                cv_paper.push(paper.cross_validated_rms_mm);
+                paper_not_assembled += paper.cross_validation_rows_not_assembled;
+            }
+            let Some(extended) = &r.extended else {
+                continue;
+            };
+            ext_rms.push(extended.after_mm.rms);
+            ext_max.push(extended.after_mm.max);
+            cv_ext.push(extended.cross_validated_rms_mm);
+            extended_not_assembled += extended.cross_validation_rows_not_assembled;
+            lin.push(extended.max_linear_error_mm);
+            ang.push(extended.max_angular_error_deg);
             for k in 0..2 {
                 tilt_sq += r.tilt_errors_deg[k].powi(2);
                 z_sq += (r.tilt_errors_deg[k] / r.tilt_std_deg[k]).powi(2);
@@ -92,7 +109,7 @@ fn main() {
         let done = runs - failed;
         let q = |v: &mut Vec<f64>, p: f64| percentile(v, p / 100.0);
         println!(
-            "{tilt} | {chose_extended} of {done} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4} / {:.4} | {:.5} | {:.3} | {:.4}, {:.5} | {:.2} | {failed} | {wald_01} / {wald_05} of {wald_n} | {:.3} | {}",
+            "{tilt} | {chose_extended} of {done} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4}, {:.4} | {:.4} / {:.4} | {:.5} | {:.3} | {:.4}, {:.5} | {:.2} | {failed} | {paper_failed:?} / {extended_failed:?} | {wald_01} / {wald_05} of {wald_n} | {:.3} | {paper_not_assembled} / {extended_not_assembled} | {}",
             q(&mut paper_rms, 50.0),
             q(&mut paper_rms, 95.0),
             q(&mut paper_max, 50.0),

@@ -7,7 +7,9 @@
 //! (TILT in deg, as `[truth] tilt_deg`; PAIRS `consecutive` or `all`; the study example
 //! `extended_model` uses seed 1, the tests of `tests/it/extended.rs` seeds 7 and 11).
 
-use par4_identify::{IdentifyOptions, ModelSelectionOptions, ParameterSelection, select_model};
+use par4_identify::{
+    IdentifyOptions, ModelKind, ModelSelectionOptions, ParameterSelection, select_model,
+};
 use par4_sim::{
     PAPER_TRACKER_SIGMA_MM, PairMode, RandomErrors, SimulationConfig, Stream, TrueGeometry,
     draw_true_geometry, max_parameter_errors, parameter_errors, run_seed, simulate_campaign,
@@ -133,21 +135,29 @@ fn main() {
         ) {
             Err(e) => println!("  auto: error: {e}"),
             Ok(selection) => {
-                let extended = &selection.candidates[1];
+                let cv = |kind| {
+                    selection
+                        .candidate(kind)
+                        .map_or(f64::NAN, |c| c.cross_validation.prediction.stats.rms_mm)
+                };
+                let extended = selection.candidate(ModelKind::Extended);
                 println!(
                     "  auto: {} ({:?}); F p {:.3e}, Wald W {:.3} p {:.3e}; cross-validated rms paper {:.4} mm, extended {:.4} mm",
                     selection.chosen.name(),
                     selection.reason,
-                    extended.p_value.unwrap_or(f64::NAN),
-                    extended.wald_statistic.unwrap_or(f64::NAN),
-                    extended.wald_p_value.unwrap_or(f64::NAN),
-                    selection.candidates[0]
-                        .cross_validation
-                        .prediction
-                        .stats
-                        .rms_mm,
-                    extended.cross_validation.prediction.stats.rms_mm,
+                    extended.and_then(|c| c.p_value).unwrap_or(f64::NAN),
+                    extended.and_then(|c| c.wald_statistic).unwrap_or(f64::NAN),
+                    extended.and_then(|c| c.wald_p_value).unwrap_or(f64::NAN),
+                    cv(ModelKind::Paper),
+                    cv(ModelKind::Extended),
                 );
+                for failure in &selection.failed {
+                    println!(
+                        "  auto: the {} model's fit failed: {}",
+                        failure.model.name(),
+                        failure.error
+                    );
+                }
             }
         }
     }

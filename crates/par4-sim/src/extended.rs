@@ -17,6 +17,9 @@ pub struct CandidateRecord {
     pub after_mm: MaxRms,
     /// Cross-validated rms of the held-out distances (mm).
     pub cross_validated_rms_mm: f64,
+    /// Held-out rows of the cross-validation that a fold's geometry could not assemble (cold
+    /// FKM), summed over the folds: their distances are not predicted.
+    pub cross_validation_rows_not_assembled: usize,
     /// Largest |identified - true| over the paper's identified lengths (mm).
     pub max_linear_error_mm: f64,
     /// Largest |identified - true| over the paper's identified angles (deg; tilts excluded).
@@ -34,10 +37,12 @@ pub struct ModelSelectionRun {
     pub true_tilts_deg: [f64; 2],
     /// The model `auto` chose.
     pub chosen: &'static str,
-    /// The paper's model.
-    pub paper: CandidateRecord,
-    /// The extended model.
-    pub extended: CandidateRecord,
+    /// The paper's model, or None when its fit failed (then it is in `failed`).
+    pub paper: Option<CandidateRecord>,
+    /// The extended model, or None when its fit failed.
+    pub extended: Option<CandidateRecord>,
+    /// The candidates whose fit failed: the model (`"paper"` or `"extended"`) and the error.
+    pub failed: Vec<(&'static str, String)>,
     /// The F-test p-value of the extended model's reduction of the residual.
     pub p_value: Option<f64>,
     /// The Wald statistic of the added parameters (chi^2(2) under the paper's model), which
@@ -45,9 +50,11 @@ pub struct ModelSelectionRun {
     pub wald_statistic: Option<f64>,
     /// Its p-value.
     pub wald_p_value: Option<f64>,
-    /// Extended model: identified minus true tilts `tilt02`, `tilt13` (deg).
+    /// Extended model: identified minus true tilts `tilt02`, `tilt13` (deg; NaN when the
+    /// extended fit failed).
     pub tilt_errors_deg: [f64; 2],
-    /// Their standard deviations propagated from the tracker noise of the points (deg).
+    /// Their standard deviations propagated from the tracker noise of the points (deg; NaN
+    /// when the extended fit failed).
     pub tilt_std_deg: [f64; 2],
     /// Wall time of the whole selection: both fits and their cross-validations (s).
     pub selection_seconds: f64,
@@ -83,11 +90,7 @@ pub fn model_selection_run(
     .map_err(|source| SimError::Identify { run, source })?;
     let total_seconds = started.elapsed().as_secs_f64();
     let record = |kind: ModelKind| {
-        let c = selection
-            .candidates
-            .iter()
-            .find(|c| c.model == kind)
-            .expect("both candidates are evaluated");
+        let c = selection.candidate(kind)?;
         let found = &c.identified.identification;
         let errors: Vec<_> = parameter_errors(found, &truth)
             .into_iter()
@@ -101,33 +104,41 @@ pub fn model_selection_run(
             .map(|(a, b)| a - b)
             .filter(|r| r.is_finite())
             .collect();
-        CandidateRecord {
+        Some(CandidateRecord {
             after_mm: MaxRms::of(&residuals),
             cross_validated_rms_mm: c.cross_validation.prediction.stats.rms_mm,
+            cross_validation_rows_not_assembled: c.cross_validation.prediction.rows_not_assembled,
             max_linear_error_mm,
             max_angular_error_deg,
             converged: found.report.termination.converged(),
-        }
+        })
     };
     let paper = record(ModelKind::Paper);
     let extended = record(ModelKind::Extended);
-    let extended_candidate = &selection.candidates[1];
-    let found = &extended_candidate.identified.identification;
-    let names = found.selection.names();
-    // The std propagated from the tracker noise of the points: right for all pairs too,
-    // where the residual-based std of the fit takes the shared points' distances as
-    // independent (docs/extended-model.md).
-    let std = point_noise_std(found, &measured, scenario.noise.tracker_sigma_mm)
-        .map_err(|source| SimError::Identify { run, source })?;
+    let extended_candidate = selection.candidate(ModelKind::Extended);
     let mut tilt_errors_deg = [f64::NAN; 2];
     let mut tilt_std_deg = [f64::NAN; 2];
-    for (k, name) in ["tilt02", "tilt13"].iter().enumerate() {
-        if let Some(column) = names.iter().position(|n| n == name) {
-            tilt_errors_deg[k] =
-                (found.geometry.chains[k].tilt - truth.chains[k].tilt).to_degrees();
-            tilt_std_deg[k] = std[column].to_degrees();
+    if let Some(candidate) = extended_candidate {
+        let found = &candidate.identified.identification;
+        let names = found.selection.names();
+        // The std propagated from the tracker noise of the points: right for all pairs too,
+        // where the residual-based std of the fit takes the shared points' distances as
+        // independent (docs/extended-model.md).
+        let std = point_noise_std(found, &measured, scenario.noise.tracker_sigma_mm)
+            .map_err(|source| SimError::Identify { run, source })?;
+        for (k, name) in ["tilt02", "tilt13"].iter().enumerate() {
+            if let Some(column) = names.iter().position(|n| n == name) {
+                tilt_errors_deg[k] =
+                    (found.geometry.chains[k].tilt - truth.chains[k].tilt).to_degrees();
+                tilt_std_deg[k] = std[column].to_degrees();
+            }
         }
     }
+    let failed = selection
+        .failed
+        .iter()
+        .map(|f| (f.model.name(), f.error.to_string()))
+        .collect();
     Ok(ModelSelectionRun {
         run,
         true_tilts_deg: [
@@ -137,9 +148,10 @@ pub fn model_selection_run(
         chosen: selection.chosen.name(),
         paper,
         extended,
-        p_value: extended_candidate.p_value,
-        wald_statistic: extended_candidate.wald_statistic,
-        wald_p_value: extended_candidate.wald_p_value,
+        failed,
+        p_value: extended_candidate.and_then(|c| c.p_value),
+        wald_statistic: extended_candidate.and_then(|c| c.wald_statistic),
+        wald_p_value: extended_candidate.and_then(|c| c.wald_p_value),
         tilt_errors_deg,
         tilt_std_deg,
         selection_seconds: total_seconds,

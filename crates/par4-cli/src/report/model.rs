@@ -69,7 +69,15 @@ pub fn model_selection_json(report: &ModelReport) -> Value {
             "wald_p_value": c.wald_p_value.map(finite),
             "converged": c.identified.identification.report.termination.converged(),
             "chosen": c.chosen,
-        })).collect::<Vec<_>>(),
+            "failed": false,
+            "error": Value::Null,
+        })).chain(selection.failed.iter().map(|f| json!({
+            "model": f.model.name(),
+            "parameters": f.parameters,
+            "failed": true,
+            "error": f.error.to_string(),
+            "chosen": false,
+        }))).collect::<Vec<_>>(),
     })
 }
 
@@ -129,6 +137,15 @@ pub fn sections(report: &ModelReport) -> Vec<(String, String)> {
                     opt(c.wald_statistic, |v| format!("{v:.3}")),
                     opt(c.wald_p_value, |v| format!("{v:.3e}")),
                     if c.chosen { "yes" } else { "no" }
+                );
+            }
+            for f in &selection.failed {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | fit failed: {} | | | | | | | | no |",
+                    f.model.name(),
+                    f.parameters,
+                    f.error.to_string().replace('|', "\\|").replace('\n', " ")
                 );
             }
             let _ = writeln!(

@@ -110,3 +110,129 @@ fn auto_chooses_the_extended_model_and_validates_on_held_out_shots() {
         }
     }
 }
+
+/// `model = "auto"` where neither candidate can be fitted: all 29 parameters (and the tilts
+/// on top for the extended model) are rank-deficient from distances, which the identification
+/// refuses. A numerical failure: exit code 2, and the message names each candidate's failure.
+#[test]
+fn auto_fails_with_exit_2_naming_every_candidate_when_none_can_be_fitted() {
+    let dir = tempfile::tempdir().unwrap();
+    fs::copy(
+        fixtures("reference/tilt/campaign").join("points.csv"),
+        dir.path().join("points.csv"),
+    )
+    .unwrap();
+    fs::copy(
+        fixtures("").join("par4_nominal.toml"),
+        dir.path().join("nominal.toml"),
+    )
+    .unwrap();
+    let names: Vec<String> = par4_model::PARAMETER_NAMES
+        .iter()
+        .map(|n| format!("\"{n}\""))
+        .collect();
+    fs::write(
+        dir.path().join("auto.toml"),
+        format!(
+            "kind = \"identify\"\nnominal = \"nominal.toml\"\nmeasurements = \"points.csv\"\n\
+             pairs = \"consecutive\"\nmodel = \"auto\"\nparameters = [{}]\n",
+            names.join(", ")
+        ),
+    )
+    .unwrap();
+    let run = par4_in(dir.path(), &["-q", "run", "auto.toml"]);
+    println!("{}", run.stderr);
+    assert_eq!(run.code, Some(2), "{}", run.stderr);
+    assert!(
+        run.stderr.contains("no candidate model could be fitted")
+            && run
+                .stderr
+                .contains("the paper's model (29 parameters): rank-deficient")
+            && run
+                .stderr
+                .contains("the extended model (31 parameters): rank-deficient"),
+        "{}",
+        run.stderr
+    );
+}
+
+/// `model = "auto"` on a campaign where the paper's model cannot be fitted: a simulated robot
+/// with motor axes tilted by up to 1 deg (run 25 of par4-sim's model-selection study, seed 1;
+/// consecutive pairs). The extended model is chosen, and summary.json's table and report.md
+/// list the paper's candidate as failed, with its error, and say why.
+#[test]
+fn auto_lists_a_failed_candidate_and_chooses_the_other() {
+    use par4_sim::{
+        PairMode, RandomErrors, SimulationConfig, Stream, TrueGeometry, draw_true_geometry,
+        run_seed, simulate_campaign, stream_rng,
+    };
+    let mut config = SimulationConfig::default();
+    config.scenario.true_geometry = TrueGeometry::Random(RandomErrors {
+        tilt_deg: 1.0,
+        ..RandomErrors::default()
+    });
+    config.scenario.plan.points = 120;
+    config.scenario.plan.pairs = PairMode::Consecutive;
+    let seed = run_seed(1, 25);
+    let scenario = &config.scenario;
+    let truth = draw_true_geometry(
+        &scenario.nominal,
+        &scenario.true_geometry,
+        &mut stream_rng(seed, Stream::TrueGeometry),
+    )
+    .unwrap();
+    let campaign = simulate_campaign(scenario, &truth, seed).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut csv = String::from("q0,q1,q2,q3,x,y,z\n");
+    for (q, p) in campaign.joints.iter().zip(&campaign.measured) {
+        let q = q.0.map(f64::to_degrees);
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            q[0], q[1], q[2], q[3], p[0], p[1], p[2]
+        ));
+    }
+    fs::write(dir.path().join("points.csv"), csv).unwrap();
+    fs::write(
+        dir.path().join("nominal.toml"),
+        scenario.nominal.to_toml_string("nominal"),
+    )
+    .unwrap();
+    fs::write(
+        dir.path().join("auto.toml"),
+        "kind = \"identify\"\nnominal = \"nominal.toml\"\nmeasurements = \"points.csv\"\n\
+         pairs = \"consecutive\"\nmodel = \"auto\"\nnoise_mm = 0.00866\n",
+    )
+    .unwrap();
+    let run = par4_in(dir.path(), &["-q", "run", "auto.toml"]);
+    assert_eq!(run.code, Some(0), "{}", run.stderr);
+    let out = dir.path().join("auto");
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["model"], "extended", "{summary}");
+    let table = &summary["model_selection"];
+    println!("{}", table["reason"]);
+    let candidates = table["candidates"].as_array().unwrap();
+    assert_eq!(candidates.len(), 2, "{table}");
+    let fitted = &candidates[0];
+    assert_eq!(
+        (&fitted["model"], &fitted["chosen"], &fitted["failed"]),
+        (&"extended".into(), &true.into(), &false.into())
+    );
+    let failed = &candidates[1];
+    assert_eq!(
+        (&failed["model"], &failed["chosen"], &failed["failed"]),
+        (&"paper".into(), &false.into(), &true.into())
+    );
+    let error = failed["error"].as_str().unwrap();
+    assert!(!error.is_empty());
+    let reason = table["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("the paper model could not be fitted") && reason.contains(error),
+        "{reason}"
+    );
+    let report = fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("| paper | 22 | fit failed: ") && report.contains(reason),
+        "{report}"
+    );
+}

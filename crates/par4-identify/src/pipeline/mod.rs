@@ -32,7 +32,7 @@ mod result;
 pub use distances::identify_distances;
 pub use inverse::{identify_ikm, identify_inverse};
 pub use model_selection::{
-    CandidateEvaluation, CrossValidation, ModelChoice, ModelKind, ModelSelection,
+    CandidateEvaluation, CandidateFailure, CrossValidation, ModelChoice, ModelKind, ModelSelection,
     ModelSelectionOptions, Prediction, cross_validate, f_test, fold_of, predict_distances,
     select_model,
 };

@@ -31,6 +31,8 @@
 //! untilted simulated robots with all pairs, deciding by the F-test and the cross-validation
 //! chose the extended model in 36 (docs/extended-model.md).
 
+use std::sync::Arc;
+
 use par4_model::Geometry;
 
 use super::identify;
@@ -156,11 +158,27 @@ pub struct CandidateEvaluation {
     pub chosen: bool,
 }
 
+/// A candidate whose fit to the whole campaign failed numerically: evidence against it (a
+/// model that is wrong for the robot can fail where the right one fits), so the selection
+/// goes on with the other candidate and lists this one with its error.
+#[derive(Debug, Clone)]
+pub struct CandidateFailure {
+    /// Which model.
+    pub model: ModelKind,
+    /// Number of parameters it was to identify.
+    pub parameters: usize,
+    /// Why its fit failed (shared: a selection is cloned with its candidates).
+    pub error: Arc<IdentifyError>,
+}
+
 /// The outcome of a model selection.
 #[derive(Debug, Clone)]
 pub struct ModelSelection {
-    /// The candidates, the paper's first.
+    /// The candidates that were fitted, the paper's first; never empty (when no candidate can
+    /// be fitted, [`select_model`] returns [`IdentifyError::NoCandidateFitted`]).
     pub candidates: Vec<CandidateEvaluation>,
+    /// The candidates whose fit failed (at most one: when both fail there is no selection).
+    pub failed: Vec<CandidateFailure>,
     /// The model chosen.
     pub chosen: ModelKind,
     /// One sentence saying why.
@@ -170,6 +188,16 @@ pub struct ModelSelection {
 }
 
 impl ModelSelection {
+    /// The evaluation of candidate `model`, or None when its fit failed.
+    pub fn candidate(&self, model: ModelKind) -> Option<&CandidateEvaluation> {
+        self.candidates.iter().find(|c| c.model == model)
+    }
+
+    /// The failure of candidate `model`, or None when it was fitted.
+    pub fn failure(&self, model: ModelKind) -> Option<&CandidateFailure> {
+        self.failed.iter().find(|c| c.model == model)
+    }
+
     /// The candidate chosen.
     pub fn chosen_candidate(&self) -> &CandidateEvaluation {
         self.candidates
@@ -353,7 +381,9 @@ pub fn select_model(
         },
         ..options.clone()
     };
-    let paper = evaluate(
+    // A numerical failure of a candidate's fit is evidence about that model; an error of the
+    // input is the same for every candidate and the user's to fix, so it is returned as is.
+    let paper = match evaluate(
         ModelKind::Paper,
         nominal,
         campaign,
@@ -361,12 +391,15 @@ pub fn select_model(
         &compared,
         selection,
         validation,
-    )?;
+    ) {
+        Err(e) if !e.is_numerical() => return Err(e),
+        result => result,
+    };
     let extended_options = IdentifyOptions {
         selection: selection.extended.clone(),
         ..compared.clone()
     };
-    let mut extended = evaluate(
+    let extended = match evaluate(
         ModelKind::Extended,
         nominal,
         campaign,
@@ -374,7 +407,41 @@ pub fn select_model(
         &extended_options,
         selection,
         validation,
-    )?;
+    ) {
+        Err(e) if !e.is_numerical() => return Err(e),
+        result => result,
+    };
+    let (paper, mut extended) = match (paper, extended) {
+        (Ok(paper), Ok(extended)) => (paper, extended),
+        (Err(paper), Err(extended)) => {
+            return Err(IdentifyError::NoCandidateFitted {
+                paper_parameters: options.selection.len(),
+                paper: Box::new(paper),
+                extended_parameters: selection.extended.len(),
+                extended: Box::new(extended),
+            });
+        }
+        (Ok(fitted), Err(error)) => {
+            let failure = CandidateFailure {
+                model: ModelKind::Extended,
+                parameters: selection.extended.len(),
+                error: Arc::new(error),
+            };
+            return the_only_fitted(
+                fitted, failure, nominal, campaign, pairs, options, validation,
+            );
+        }
+        (Err(error), Ok(fitted)) => {
+            let failure = CandidateFailure {
+                model: ModelKind::Paper,
+                parameters: options.selection.len(),
+                error: Arc::new(error),
+            };
+            return the_only_fitted(
+                fitted, failure, nominal, campaign, pairs, options, validation,
+            );
+        }
+    };
     let test = f_test(&paper, &extended);
     if let Some((f, p)) = test {
         extended.f_statistic = Some(f);
@@ -448,17 +515,68 @@ pub fn select_model(
     let mut candidates = vec![paper, extended];
     for c in &mut candidates {
         c.chosen = c.model == chosen;
-        if c.chosen && options.outliers.handling != OutlierHandling::Keep {
-            let with_test = IdentifyOptions {
-                selection: c.identified.identification.selection.clone(),
-                ..options.clone()
-            };
-            c.identified = identify(nominal, campaign, pairs, &with_test)?;
+        if c.chosen {
+            with_outlier_handling(c, nominal, campaign, pairs, options)?;
         }
     }
     Ok(ModelSelection {
         candidates,
+        failed: Vec::new(),
         chosen,
+        reason,
+        validation_before: validation.map(|v| predict_distances(nominal, v)),
+    })
+}
+
+/// The chosen candidate identified again with the job's outlier handling (the comparison
+/// kept every shot).
+fn with_outlier_handling(
+    chosen: &mut CandidateEvaluation,
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<(), IdentifyError> {
+    if options.outliers.handling != OutlierHandling::Keep {
+        let with_test = IdentifyOptions {
+            selection: chosen.identified.identification.selection.clone(),
+            ..options.clone()
+        };
+        chosen.identified = identify(nominal, campaign, pairs, &with_test)?;
+    }
+    Ok(())
+}
+
+/// The selection when one candidate's fit failed: the other is chosen, there being no
+/// comparison to make, and the reason says which failed and why.
+fn the_only_fitted(
+    mut fitted: CandidateEvaluation,
+    failure: CandidateFailure,
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    validation: Option<&Campaign>,
+) -> Result<ModelSelection, IdentifyError> {
+    let termination = &fitted.identified.identification.report.termination;
+    let convergence = if termination.converged() {
+        String::new()
+    } else {
+        format!(" (its own solve did not converge: {termination})")
+    };
+    let reason = format!(
+        "the {} model could not be fitted ({}), so the {} model, the only candidate fitted, \
+         is chosen{convergence}",
+        failure.model.name(),
+        failure.error,
+        fitted.model.name(),
+    );
+    fitted.chosen = true;
+    with_outlier_handling(&mut fitted, nominal, campaign, pairs, options)?;
+    Ok(ModelSelection {
+        chosen: fitted.model,
+        candidates: vec![fitted],
+        failed: vec![failure],
         reason,
         validation_before: validation.map(|v| predict_distances(nominal, v)),
     })

@@ -32,6 +32,7 @@ mod inverse;
 mod jacobian;
 mod losses;
 mod measurements;
+mod model_selection;
 mod module_graph;
 #[path = "../../../par4-model/tests/mutate/mod.rs"]
 mod mutate;

@@ -38,15 +38,17 @@ fn tilted_robots_are_recognised(pairs: PairMode, runs: usize, std_bound_deg: f64
     let mut normalised = Vec::new();
     for run in 0..runs {
         let r = model_selection_run(&config, &options(), run).unwrap();
+        assert!(r.failed.is_empty(), "run {run}: {:?}", r.failed);
+        let (paper, extended) = (r.paper.as_ref().unwrap(), r.extended.as_ref().unwrap());
         println!(
             "run {run}: tilts {:+.3} {:+.3} deg, chosen {}, paper rms {:.4} mm, extended rms {:.4} max {:.4} mm, \
              tilt errors {:+.5} {:+.5} deg (std {:.5} {:.5}), p {:.2e}",
             r.true_tilts_deg[0],
             r.true_tilts_deg[1],
             r.chosen,
-            r.paper.after_mm.rms,
-            r.extended.after_mm.rms,
-            r.extended.after_mm.max,
+            paper.after_mm.rms,
+            extended.after_mm.rms,
+            extended.after_mm.max,
             r.tilt_errors_deg[0],
             r.tilt_errors_deg[1],
             r.tilt_std_deg[0],
@@ -55,9 +57,9 @@ fn tilted_robots_are_recognised(pairs: PairMode, runs: usize, std_bound_deg: f64
         );
         assert_eq!(r.chosen, "extended", "run {run}");
         assert!(
-            r.extended.after_mm.rms < 0.02,
+            extended.after_mm.rms < 0.02,
             "run {run}: {}",
-            r.extended.after_mm.rms
+            extended.after_mm.rms
         );
         for k in 0..2 {
             assert!(
@@ -76,9 +78,9 @@ fn tilted_robots_are_recognised(pairs: PairMode, runs: usize, std_bound_deg: f64
         // The paper's parameters as well as on an untilted robot (Table I-sized errors are
         // recovered to a few hundredths of a mm and thousandths of a degree: docs/simulation.md).
         assert!(
-            r.extended.max_linear_error_mm < 0.2,
+            extended.max_linear_error_mm < 0.2,
             "run {run}: {}",
-            r.extended.max_linear_error_mm
+            extended.max_linear_error_mm
         );
     }
     let rms = (normalised.iter().map(|z| z * z).sum::<f64>() / normalised.len() as f64).sqrt();
@@ -137,4 +139,34 @@ fn untilted_robots_keep_the_paper_model_with_consecutive_pairs() {
 #[test]
 fn untilted_robots_keep_the_paper_model_with_all_pairs() {
     untilted_robots_keep_the_paper_model(PairMode::All, 50);
+}
+
+/// A robot tilted by up to 1 deg, consecutive pairs (run 25 of the study's seed 1, whose
+/// true tilts are -0.854 and -0.403 deg): the paper's model, wrong for such a robot, cannot be
+/// fitted (its fit fails at its own solution), while the extended one fits to the noise.
+/// `auto` then chooses the extended model and lists the paper's failure with its error.
+#[test]
+fn auto_chooses_the_extended_model_where_the_paper_fit_fails() {
+    let config = config(1.0, PairMode::Consecutive, 1);
+    let r = model_selection_run(&config, &options(), 25).unwrap();
+    println!("{:?}", r.failed);
+    assert_eq!(r.chosen, "extended");
+    assert!(r.paper.is_none());
+    let [(model, error)] = &r.failed[..] else {
+        panic!("one failed candidate: {:?}", r.failed)
+    };
+    assert_eq!(*model, "paper");
+    assert!(!error.is_empty());
+    let extended = r.extended.as_ref().unwrap();
+    assert!(extended.after_mm.rms < 0.02, "{}", extended.after_mm.rms);
+    for k in 0..2 {
+        assert!(
+            r.tilt_errors_deg[k].abs() < 3.5 * r.tilt_std_deg[k],
+            "tilt error {} deg, std {}",
+            r.tilt_errors_deg[k],
+            r.tilt_std_deg[k]
+        );
+    }
+    // Without the paper's fit there is no comparison, hence no test statistic.
+    assert!(r.wald_statistic.is_none() && r.p_value.is_none());
 }
