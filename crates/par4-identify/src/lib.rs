@@ -123,7 +123,8 @@ pub use pipeline::{
     PositionDetails, PositionIdentification, Prediction, ResidualStats, Restart,
     STREAMED_JACOBIAN_ENTRIES, ShotTest, Start, cross_validate, f_test, fold_of, identify,
     identify_distances, identify_ikm, identify_inverse, identify_positions, point_noise_covariance,
-    point_noise_std, predict_distance_uncertainty, predict_distances, select_model,
+    point_noise_std, predict_distance_uncertainty, predict_distances, predict_distances_from,
+    select_model,
 };
 pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;

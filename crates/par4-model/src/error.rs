@@ -59,6 +59,32 @@ pub enum ModelError {
         /// The failure met at the smallest allowed step.
         cause: Box<ModelError>,
     },
+    /// A pose could not be followed, at fixed joints, through a change of geometry
+    /// ([`crate::follow_geometry_change`]).
+    #[error(
+        "following the pose through the change of geometry failed at fraction {fraction:.6} of the change ({cause})"
+    )]
+    FollowFailed {
+        /// How far along the straight path from the first geometry to the second the pose
+        /// was followed, 0..1.
+        fraction: f64,
+        /// The failure met at the smallest allowed step.
+        cause: Box<ModelError>,
+    },
+    /// One step of following a pose through a change of geometry landed too far from where it
+    /// started, or in another assembly mode: the signs of a jump to another branch.
+    #[error(
+        "the step landed {moved_mm:.3e} mm from its start (limit {limit_mm} mm){}",
+        if *mode_changed { ", in another assembly mode" } else { "" }
+    )]
+    FollowStepRefused {
+        /// How far the step moved the pose (mm, the turn counted as h theta).
+        moved_mm: f64,
+        /// The most a step may move it (mm).
+        limit_mm: f64,
+        /// Whether det(df/dx) changed sign.
+        mode_changed: bool,
+    },
     /// A failure inside a batch call, with the index of the element that failed.
     #[error("element {index}: {source}")]
     Batch {
@@ -120,7 +146,9 @@ impl ModelError {
         match self {
             Self::NotConverged { .. }
             | Self::SingularJacobian { .. }
-            | Self::ContinuationFailed { .. } => true,
+            | Self::ContinuationFailed { .. }
+            | Self::FollowFailed { .. }
+            | Self::FollowStepRefused { .. } => true,
             Self::Batch { source, .. } => source.is_numerical(),
             _ => false,
         }

@@ -57,6 +57,7 @@
 
 mod batch;
 mod error;
+mod follow;
 mod geometry;
 mod kinematics;
 mod parallelogram;
@@ -65,6 +66,7 @@ mod scalar;
 mod singularity;
 
 pub use error::ModelError;
+pub use follow::{FOLLOW_STEP_MM, follow_geometry_change};
 pub use geometry::{
     CHAIN_KEYS, ChainGeometry, EXTENDED_PARAMETER_COUNT, EXTENDED_PARAMETER_NAMES, Geometry,
     PARAMETER_COUNT, PARAMETER_NAMES, PARAMETERS_PER_CHAIN, ParameterKind,

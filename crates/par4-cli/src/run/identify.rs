@@ -330,7 +330,11 @@ fn identify_model(
         label: label.clone(),
         points: v.len(),
         before: identify::predict_distances(&job.nominal, v),
-        after: identify::predict_distances(&identified.identification.geometry, v),
+        after: identify::predict_distances_from(
+            &job.nominal,
+            &identified.identification.geometry,
+            v,
+        ),
     });
     Ok((
         identified,

@@ -34,7 +34,7 @@ pub use inverse::{identify_ikm, identify_inverse};
 pub use model_selection::{
     CandidateEvaluation, CandidateFailure, CrossValidation, ModelChoice, ModelKind, ModelSelection,
     ModelSelectionOptions, Prediction, cross_validate, f_test, fold_of, predict_distances,
-    select_model,
+    predict_distances_from, select_model,
 };
 pub use options::{
     DEFAULT_LOSS_SCALE_MM, DEFAULT_MAX_OUTLIER_FRACTION, DEFAULT_OUTLIER_THRESHOLD, DistanceSolver,

@@ -33,7 +33,7 @@
 
 use std::sync::Arc;
 
-use par4_model::Geometry;
+use par4_model::{Geometry, Pose, follow_geometry_change};
 
 use super::identify;
 use super::point_noise::point_noise_covariance;
@@ -218,14 +218,43 @@ impl ModelSelection {
 }
 
 /// Every distance between the rows of `campaign`, predicted by `geometry` (cold FKM), against
-/// the measured ones.
+/// the measured ones: what the nominal geometry predicts before calibration, each row found
+/// from the home pose as the identification finds its start.
 pub fn predict_distances(geometry: &Geometry, campaign: &Campaign) -> Prediction {
-    let poses = fkm_each(geometry, campaign.joints());
+    let poses: Vec<_> = fkm_each(geometry, campaign.joints())
+        .into_iter()
+        .map(Result::ok)
+        .collect();
+    prediction_of(&poses, campaign)
+}
+
+/// Every distance between the rows of `campaign` predicted by the identified `geometry`, each
+/// row found as the identification would have found it: its cold FKM under `nominal` (the
+/// identification's start), then followed through the change from `nominal` to `geometry`
+/// ([`par4_model::follow_geometry_change`]). The cold FKM of the identified geometry itself
+/// can miss rows near the top of the workspace, or reach another closure solution, because
+/// which solution it reaches depends on the path from the home pose
+/// (docs/extended-model.md, "Held-out rows").
+pub fn predict_distances_from(
+    nominal: &Geometry,
+    geometry: &Geometry,
+    campaign: &Campaign,
+) -> Prediction {
+    let poses: Vec<_> = fkm_each(nominal, campaign.joints())
+        .into_iter()
+        .zip(campaign.joints())
+        .map(|(pose, q)| follow_geometry_change(nominal, &pose.ok()?, geometry, q).ok())
+        .collect();
+    prediction_of(&poses, campaign)
+}
+
+/// The distances between every two rows whose pose is known, against the measured ones.
+fn prediction_of(poses: &[Option<Pose>], campaign: &Campaign) -> Prediction {
     let mut residuals = Vec::new();
     for a in 0..poses.len() {
-        let Ok(pa) = &poses[a] else { continue };
+        let Some(pa) = &poses[a] else { continue };
         for (b, pose) in poses.iter().enumerate().skip(a + 1) {
-            let Ok(pb) = pose else { continue };
+            let Some(pb) = pose else { continue };
             let model = point_distance(pa.position(), pb.position());
             let measured = point_distance(campaign.points()[a], campaign.points()[b]);
             residuals.push(model - measured);
@@ -234,7 +263,7 @@ pub fn predict_distances(geometry: &Geometry, campaign: &Campaign) -> Prediction
     Prediction {
         stats: ResidualStats::of(&residuals),
         distances: residuals.len(),
-        rows_not_assembled: poses.iter().filter(|p| p.is_err()).count(),
+        rows_not_assembled: poses.iter().filter(|p| p.is_none()).count(),
     }
 }
 
@@ -245,9 +274,13 @@ pub fn fold_of(row: usize, folds: usize) -> usize {
 
 /// k-fold cross-validation of the parameters `selection` on `campaign` with `pairs`: each fold
 /// is fitted from `start` (the fit to the whole campaign, so that the folds converge in a few
-/// iterations to their own optimum) and predicts the distances between its held-out rows.
+/// iterations to their own optimum) and predicts the distances between its held-out rows,
+/// each held-out row followed from its pose under `start` (`start_poses`, the poses the
+/// whole campaign's identification tracked; NaN for a row it left out, which is then not
+/// predicted) through the small change to the fold's geometry.
 pub fn cross_validate(
     start: &Geometry,
+    start_poses: &[Pose],
     campaign: &Campaign,
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
@@ -280,7 +313,16 @@ pub fn cross_validate(
                 continue;
             }
         };
-        let prediction = predict_distances(&geometry, &campaign.subset(&held_out));
+        let poses: Vec<_> = held_out
+            .iter()
+            .map(|&r| {
+                let tracked = start_poses
+                    .get(r)
+                    .filter(|p| p.to_array().iter().all(|v| v.is_finite()))?;
+                follow_geometry_change(start, tracked, &geometry, &campaign.joints()[r]).ok()
+            })
+            .collect();
+        let prediction = prediction_of(&poses, &campaign.subset(&held_out));
         let n = prediction.distances as f64;
         squares += prediction.stats.rms_mm.powi(2) * n;
         sum += prediction.stats.mean_mm * n;
@@ -319,9 +361,15 @@ fn evaluate(
     let m = found.pairs.len();
     let n = found.selection.len();
     let sum_of_squares = found.after.rms_mm.powi(2) * m as f64;
-    let cross_validation =
-        cross_validate(&found.geometry, campaign, pairs, options, selection.folds);
-    let validation = validation.map(|v| predict_distances(&found.geometry, v));
+    let cross_validation = cross_validate(
+        &found.geometry,
+        &found.poses,
+        campaign,
+        pairs,
+        options,
+        selection.folds,
+    );
+    let validation = validation.map(|v| predict_distances_from(nominal, &found.geometry, v));
     let expected_rms_mm = selection
         .noise_mm
         .filter(|_| m > n)

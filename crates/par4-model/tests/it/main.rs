@@ -16,6 +16,7 @@
 //! Proptest keeps the failures it found next to the source tree it was given: for a module of
 //! this binary, `tests/proptest-regressions/<module>.txt` (checked in).
 
+mod follow;
 mod fuzz_geometry;
 #[path = "../mutate/mod.rs"]
 mod mutate;

@@ -170,3 +170,99 @@ fn auto_chooses_the_extended_model_where_the_paper_fit_fails() {
     // Without the paper's fit there is no comparison, hence no test statistic.
     assert!(r.wald_statistic.is_none() && r.p_value.is_none());
 }
+
+/// Held-out rows near the top of the workspace: on run 1 of the study's seed 1 (tilts up to
+/// 0.1 deg, consecutive pairs), the cold FKM (from the home pose) of either fitted geometry
+/// stops short of row 10 (z = -141.5 mm), which the identification follows. Predicting with
+/// the identified geometry follows every row from its cold FKM under the nominal, as the
+/// identification does: every row is predicted, each lands on the pose the identification
+/// tracked, and a row the cold FKM of the fitted geometry assembles on that pose gets the
+/// same pose as before.
+#[test]
+fn held_out_rows_near_the_top_of_the_workspace_are_predicted() {
+    use par4_identify::{
+        Campaign, IdentifyOptions, OutlierHandling, OutlierOptions, ParameterSelection, identify,
+        predict_distances, predict_distances_from,
+    };
+    use par4_model::follow_geometry_change;
+    use par4_sim::{Stream, draw_true_geometry, run_seed, simulate_campaign, stream_rng};
+
+    let config = config(0.1, PairMode::Consecutive, 1);
+    let scenario = &config.scenario;
+    let seed = run_seed(1, 1);
+    let truth = draw_true_geometry(
+        &scenario.nominal,
+        &scenario.true_geometry,
+        &mut stream_rng(seed, Stream::TrueGeometry),
+    )
+    .unwrap();
+    let simulated = simulate_campaign(scenario, &truth, seed).unwrap();
+    let campaign = Campaign::new(simulated.joints.clone(), simulated.measured.clone()).unwrap();
+    let nominal_model = scenario.nominal.kinematics();
+    for selection in [
+        ParameterSelection::paper_default(),
+        ParameterSelection::extended_default(),
+    ] {
+        let options = IdentifyOptions {
+            selection,
+            outliers: OutlierOptions {
+                handling: OutlierHandling::Keep,
+                ..OutlierOptions::default()
+            },
+            ..config.identify.clone()
+        };
+        let found = identify(&scenario.nominal, &campaign, &simulated.pairs, &options)
+            .unwrap()
+            .identification;
+        let fitted = found.geometry.kinematics();
+        let mut cold_misses = Vec::new();
+        let mut same_as_cold = 0;
+        for (r, q) in campaign.joints().iter().enumerate() {
+            let tracked = found.poses[r];
+            let start = nominal_model.fkm_cold(q).unwrap();
+            let followed = follow_geometry_change(&scenario.nominal, &start, &found.geometry, q)
+                .unwrap_or_else(|e| panic!("row {}: {e}", r + 1));
+            let gap = |a: &par4_model::Pose, b: &par4_model::Pose| {
+                ((a.x - b.x).powi(2) + (a.y - b.y).powi(2) + (a.z - b.z).powi(2))
+                    .sqrt()
+                    .max((a.theta - b.theta).abs() * found.geometry.h)
+            };
+            assert!(
+                gap(&followed, &tracked) < 1e-6,
+                "row {}: followed {followed:?}, tracked {tracked:?}",
+                r + 1
+            );
+            match fitted.fkm_cold(q) {
+                Err(_) => cold_misses.push(r + 1),
+                Ok(cold) if gap(&cold, &tracked) < 1e-6 => {
+                    // The rows that assembled before: the same pose, to Newton's tolerance.
+                    assert!(gap(&followed, &cold) < 1e-9, "row {}", r + 1);
+                    same_as_cold += 1;
+                }
+                Ok(cold) => println!("row {}: the cold FKM reaches {cold:?}", r + 1),
+            }
+        }
+        println!(
+            "{} parameters: the cold FKM misses rows {cold_misses:?}; {same_as_cold} rows as before",
+            found.selection.len()
+        );
+        assert_eq!(cold_misses, [10], "the case this test is about");
+        assert_eq!(same_as_cold, campaign.len() - 1);
+        let cold = predict_distances(&found.geometry, &campaign);
+        let followed = predict_distances_from(&scenario.nominal, &found.geometry, &campaign);
+        assert_eq!(cold.rows_not_assembled, 1);
+        assert_eq!(followed.rows_not_assembled, 0);
+        assert_eq!(followed.distances, 120 * 119 / 2);
+    }
+    // The cross-validation predicts every held-out row too.
+    let r = model_selection_run(&config, &options(), 1).unwrap();
+    for candidate in [&r.paper, &r.extended] {
+        assert_eq!(
+            candidate
+                .as_ref()
+                .unwrap()
+                .cross_validation_rows_not_assembled,
+            0
+        );
+    }
+}
