@@ -1,7 +1,7 @@
 //! One campaign of the model-selection study of docs/extended-model.md looked at closely:
 //! what each candidate's fit gave, the tests and the choice, and the rows that the cold FKM
-//! (the continuation from the home pose) of each identified geometry cannot assemble although
-//! the identification followed them.
+//! (the continuation from the home pose) of each identified geometry cannot assemble, or
+//! assembles elsewhere, although the identification followed them.
 //!
 //! `cargo run --release -p par4-sim --example extended_run -- TILT PAIRS SEED RUN...`
 //! (TILT in deg, as `[truth] tilt_deg`; PAIRS `consecutive` or `all`; the study example
@@ -111,17 +111,48 @@ fn main() {
                     }
                     let model = found.geometry.kinematics();
                     for (k, q) in measured.joints().iter().enumerate() {
-                        if let Err(e) = model.fkm_cold(q) {
-                            let p = found.poses[k];
-                            println!(
+                        let p = found.poses[k];
+                        match model.fkm_cold(q) {
+                            Err(e) => println!(
                                 "    row {}: the cold FKM of the identified geometry fails ({e}); the identification followed it to ({:.2}, {:.2}, {:.2}) mm",
                                 k + 1,
                                 p.x,
                                 p.y,
                                 p.z
-                            );
+                            ),
+                            Ok(c) => {
+                                let gap = ((c.x - p.x).powi(2)
+                                    + (c.y - p.y).powi(2)
+                                    + (c.z - p.z).powi(2))
+                                .sqrt();
+                                if gap > 1e-6 {
+                                    println!(
+                                        "    row {}: the cold FKM of the identified geometry reaches ({:.2}, {:.2}, {:.2}) mm, theta {:.2} deg, {gap:.2} mm from where the identification followed it, ({:.2}, {:.2}, {:.2}) mm, theta {:.2} deg",
+                                        k + 1,
+                                        c.x,
+                                        c.y,
+                                        c.z,
+                                        c.theta.to_degrees(),
+                                        p.x,
+                                        p.y,
+                                        p.z,
+                                        p.theta.to_degrees()
+                                    );
+                                }
+                            }
                         }
                     }
+                    let followed = par4_identify::predict_distances_from(
+                        &scenario.nominal,
+                        &found.geometry,
+                        &measured,
+                    );
+                    println!(
+                        "    every distance predicted by the identified geometry: rows not assembled by its cold FKM {}, by following each row from the nominal {}",
+                        par4_identify::predict_distances(&found.geometry, &measured)
+                            .rows_not_assembled,
+                        followed.rows_not_assembled
+                    );
                 }
             }
         }
