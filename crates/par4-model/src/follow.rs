@@ -11,7 +11,7 @@
 //! (docs/extended-model.md, "Held-out rows"). Predicting held-out distances with an identified
 //! geometry therefore follows each row from a geometry under which its pose is known.
 
-use crate::{Geometry, Joints, ModelError, Pose};
+use crate::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, ModelError, Pose};
 
 /// The most one step may move the pose (mm, the plate's turn counted as h theta): a step that
 /// moves it further is refused and halved. The identification's own tracker allows 2 mm
@@ -62,11 +62,8 @@ pub fn follow_geometry_change(
             let geometry = if next == 1.0 {
                 *to
             } else {
-                let k: Vec<f64> = k0
-                    .iter()
-                    .zip(&k1)
-                    .map(|(a, b)| a + next * (b - a))
-                    .collect();
+                let k: [f64; EXTENDED_PARAMETER_COUNT] =
+                    std::array::from_fn(|i| k0[i] + next * (k1[i] - k0[i]));
                 Geometry::from_extended_vector(&k)?
             };
             let (found, mode) = geometry.kinematics().fkm_with_mode(joints, &current)?;

@@ -22,6 +22,15 @@
 //!   noise, chi^2 with as many degrees of freedom under the paper's model; right for every
 //!   pair set.
 //!
+//! A candidate whose fit to the whole campaign fails numerically is evidence against it: the
+//! other is chosen, with the failure listed ([`ModelSelection::failed`]) and said in the
+//! reason; when both fail, [`IdentifyError::NoCandidateFitted`] names each failure.
+//!
+//! Held-out rows are predicted by following each from a pose the identification knows (the
+//! whole campaign's tracked pose for a fold, the nominal's cold FKM for a validation shot)
+//! to the geometry that predicts, not by that geometry's cold FKM, which can miss rows near
+//! the top of the workspace or reach another closure solution (docs/extended-model.md).
+//!
 //! `auto` chooses the extended model when the Wald test (the F-test where the Wald test
 //! cannot be formed) rejects the paper's at the significance level *and* the extended model
 //! predicts the held-out distances better (lower cross-validated rms, and lower validation rms
