@@ -22,6 +22,15 @@
 //!   noise, chi^2 with as many degrees of freedom under the paper's model; right for every
 //!   pair set.
 //!
+//! A candidate whose fit to the whole campaign fails numerically is evidence against it: the
+//! other is chosen, with the failure listed ([`ModelSelection::failed`]) and said in the
+//! reason; when both fail, [`IdentifyError::NoCandidateFitted`] names each failure.
+//!
+//! Held-out rows are predicted by following each from a pose the identification knows (the
+//! whole campaign's tracked pose for a fold, the nominal's cold FKM for a validation shot)
+//! to the geometry that predicts, not by that geometry's cold FKM, which can miss rows near
+//! the top of the workspace or reach another closure solution (docs/extended-model.md).
+//!
 //! `auto` chooses the extended model when the Wald test (the F-test where the Wald test
 //! cannot be formed) rejects the paper's at the significance level *and* the extended model
 //! predicts the held-out distances better (lower cross-validated rms, and lower validation rms
@@ -31,7 +40,9 @@
 //! untilted simulated robots with all pairs, deciding by the F-test and the cross-validation
 //! chose the extended model in 36 (docs/extended-model.md).
 
-use par4_model::Geometry;
+use std::sync::Arc;
+
+use par4_model::{Geometry, Pose, follow_geometry_change};
 
 use super::identify;
 use super::point_noise::point_noise_covariance;
@@ -156,11 +167,27 @@ pub struct CandidateEvaluation {
     pub chosen: bool,
 }
 
+/// A candidate whose fit to the whole campaign failed numerically: evidence against it (a
+/// model that is wrong for the robot can fail where the right one fits), so the selection
+/// goes on with the other candidate and lists this one with its error.
+#[derive(Debug, Clone)]
+pub struct CandidateFailure {
+    /// Which model.
+    pub model: ModelKind,
+    /// Number of parameters it was to identify.
+    pub parameters: usize,
+    /// Why its fit failed (shared: a selection is cloned with its candidates).
+    pub error: Arc<IdentifyError>,
+}
+
 /// The outcome of a model selection.
 #[derive(Debug, Clone)]
 pub struct ModelSelection {
-    /// The candidates, the paper's first.
+    /// The candidates that were fitted, the paper's first; never empty (when no candidate can
+    /// be fitted, [`select_model`] returns [`IdentifyError::NoCandidateFitted`]).
     pub candidates: Vec<CandidateEvaluation>,
+    /// The candidates whose fit failed (at most one: when both fail there is no selection).
+    pub failed: Vec<CandidateFailure>,
     /// The model chosen.
     pub chosen: ModelKind,
     /// One sentence saying why.
@@ -170,6 +197,16 @@ pub struct ModelSelection {
 }
 
 impl ModelSelection {
+    /// The evaluation of candidate `model`, or None when its fit failed.
+    pub fn candidate(&self, model: ModelKind) -> Option<&CandidateEvaluation> {
+        self.candidates.iter().find(|c| c.model == model)
+    }
+
+    /// The failure of candidate `model`, or None when it was fitted.
+    pub fn failure(&self, model: ModelKind) -> Option<&CandidateFailure> {
+        self.failed.iter().find(|c| c.model == model)
+    }
+
     /// The candidate chosen.
     pub fn chosen_candidate(&self) -> &CandidateEvaluation {
         self.candidates
@@ -190,14 +227,43 @@ impl ModelSelection {
 }
 
 /// Every distance between the rows of `campaign`, predicted by `geometry` (cold FKM), against
-/// the measured ones.
+/// the measured ones: what the nominal geometry predicts before calibration, each row found
+/// from the home pose as the identification finds its start.
 pub fn predict_distances(geometry: &Geometry, campaign: &Campaign) -> Prediction {
-    let poses = fkm_each(geometry, campaign.joints());
+    let poses: Vec<_> = fkm_each(geometry, campaign.joints())
+        .into_iter()
+        .map(Result::ok)
+        .collect();
+    prediction_of(&poses, campaign)
+}
+
+/// Every distance between the rows of `campaign` predicted by the identified `geometry`, each
+/// row found as the identification would have found it: its cold FKM under `nominal` (the
+/// identification's start), then followed through the change from `nominal` to `geometry`
+/// ([`par4_model::follow_geometry_change`]). The cold FKM of the identified geometry itself
+/// can miss rows near the top of the workspace, or reach another closure solution, because
+/// which solution it reaches depends on the path from the home pose
+/// (docs/extended-model.md, "Held-out rows").
+pub fn predict_distances_from(
+    nominal: &Geometry,
+    geometry: &Geometry,
+    campaign: &Campaign,
+) -> Prediction {
+    let poses: Vec<_> = fkm_each(nominal, campaign.joints())
+        .into_iter()
+        .zip(campaign.joints())
+        .map(|(pose, q)| follow_geometry_change(nominal, &pose.ok()?, geometry, q).ok())
+        .collect();
+    prediction_of(&poses, campaign)
+}
+
+/// The distances between every two rows whose pose is known, against the measured ones.
+fn prediction_of(poses: &[Option<Pose>], campaign: &Campaign) -> Prediction {
     let mut residuals = Vec::new();
     for a in 0..poses.len() {
-        let Ok(pa) = &poses[a] else { continue };
+        let Some(pa) = &poses[a] else { continue };
         for (b, pose) in poses.iter().enumerate().skip(a + 1) {
-            let Ok(pb) = pose else { continue };
+            let Some(pb) = pose else { continue };
             let model = point_distance(pa.position(), pb.position());
             let measured = point_distance(campaign.points()[a], campaign.points()[b]);
             residuals.push(model - measured);
@@ -206,7 +272,7 @@ pub fn predict_distances(geometry: &Geometry, campaign: &Campaign) -> Prediction
     Prediction {
         stats: ResidualStats::of(&residuals),
         distances: residuals.len(),
-        rows_not_assembled: poses.iter().filter(|p| p.is_err()).count(),
+        rows_not_assembled: poses.iter().filter(|p| p.is_none()).count(),
     }
 }
 
@@ -217,9 +283,13 @@ pub fn fold_of(row: usize, folds: usize) -> usize {
 
 /// k-fold cross-validation of the parameters `selection` on `campaign` with `pairs`: each fold
 /// is fitted from `start` (the fit to the whole campaign, so that the folds converge in a few
-/// iterations to their own optimum) and predicts the distances between its held-out rows.
+/// iterations to their own optimum) and predicts the distances between its held-out rows,
+/// each held-out row followed from its pose under `start` (`start_poses`, the poses the
+/// whole campaign's identification tracked; NaN for a row it left out, which is then not
+/// predicted) through the small change to the fold's geometry.
 pub fn cross_validate(
     start: &Geometry,
+    start_poses: &[Pose],
     campaign: &Campaign,
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
@@ -252,7 +322,16 @@ pub fn cross_validate(
                 continue;
             }
         };
-        let prediction = predict_distances(&geometry, &campaign.subset(&held_out));
+        let poses: Vec<_> = held_out
+            .iter()
+            .map(|&r| {
+                let tracked = start_poses
+                    .get(r)
+                    .filter(|p| p.to_array().iter().all(|v| v.is_finite()))?;
+                follow_geometry_change(start, tracked, &geometry, &campaign.joints()[r]).ok()
+            })
+            .collect();
+        let prediction = prediction_of(&poses, &campaign.subset(&held_out));
         let n = prediction.distances as f64;
         squares += prediction.stats.rms_mm.powi(2) * n;
         sum += prediction.stats.mean_mm * n;
@@ -291,9 +370,15 @@ fn evaluate(
     let m = found.pairs.len();
     let n = found.selection.len();
     let sum_of_squares = found.after.rms_mm.powi(2) * m as f64;
-    let cross_validation =
-        cross_validate(&found.geometry, campaign, pairs, options, selection.folds);
-    let validation = validation.map(|v| predict_distances(&found.geometry, v));
+    let cross_validation = cross_validate(
+        &found.geometry,
+        &found.poses,
+        campaign,
+        pairs,
+        options,
+        selection.folds,
+    );
+    let validation = validation.map(|v| predict_distances_from(nominal, &found.geometry, v));
     let expected_rms_mm = selection
         .noise_mm
         .filter(|_| m > n)
@@ -353,7 +438,9 @@ pub fn select_model(
         },
         ..options.clone()
     };
-    let paper = evaluate(
+    // A numerical failure of a candidate's fit is evidence about that model; an error of the
+    // input is the same for every candidate and the user's to fix, so it is returned as is.
+    let paper = match evaluate(
         ModelKind::Paper,
         nominal,
         campaign,
@@ -361,12 +448,15 @@ pub fn select_model(
         &compared,
         selection,
         validation,
-    )?;
+    ) {
+        Err(e) if !e.is_numerical() => return Err(e),
+        result => result,
+    };
     let extended_options = IdentifyOptions {
         selection: selection.extended.clone(),
         ..compared.clone()
     };
-    let mut extended = evaluate(
+    let extended = match evaluate(
         ModelKind::Extended,
         nominal,
         campaign,
@@ -374,7 +464,41 @@ pub fn select_model(
         &extended_options,
         selection,
         validation,
-    )?;
+    ) {
+        Err(e) if !e.is_numerical() => return Err(e),
+        result => result,
+    };
+    let (paper, mut extended) = match (paper, extended) {
+        (Ok(paper), Ok(extended)) => (paper, extended),
+        (Err(paper), Err(extended)) => {
+            return Err(IdentifyError::NoCandidateFitted {
+                paper_parameters: options.selection.len(),
+                paper: Box::new(paper),
+                extended_parameters: selection.extended.len(),
+                extended: Box::new(extended),
+            });
+        }
+        (Ok(fitted), Err(error)) => {
+            let failure = CandidateFailure {
+                model: ModelKind::Extended,
+                parameters: selection.extended.len(),
+                error: Arc::new(error),
+            };
+            return the_only_fitted(
+                fitted, failure, nominal, campaign, pairs, options, validation,
+            );
+        }
+        (Err(error), Ok(fitted)) => {
+            let failure = CandidateFailure {
+                model: ModelKind::Paper,
+                parameters: options.selection.len(),
+                error: Arc::new(error),
+            };
+            return the_only_fitted(
+                fitted, failure, nominal, campaign, pairs, options, validation,
+            );
+        }
+    };
     let test = f_test(&paper, &extended);
     if let Some((f, p)) = test {
         extended.f_statistic = Some(f);
@@ -448,17 +572,68 @@ pub fn select_model(
     let mut candidates = vec![paper, extended];
     for c in &mut candidates {
         c.chosen = c.model == chosen;
-        if c.chosen && options.outliers.handling != OutlierHandling::Keep {
-            let with_test = IdentifyOptions {
-                selection: c.identified.identification.selection.clone(),
-                ..options.clone()
-            };
-            c.identified = identify(nominal, campaign, pairs, &with_test)?;
+        if c.chosen {
+            with_outlier_handling(c, nominal, campaign, pairs, options)?;
         }
     }
     Ok(ModelSelection {
         candidates,
+        failed: Vec::new(),
         chosen,
+        reason,
+        validation_before: validation.map(|v| predict_distances(nominal, v)),
+    })
+}
+
+/// The chosen candidate identified again with the job's outlier handling (the comparison
+/// kept every shot).
+fn with_outlier_handling(
+    chosen: &mut CandidateEvaluation,
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<(), IdentifyError> {
+    if options.outliers.handling != OutlierHandling::Keep {
+        let with_test = IdentifyOptions {
+            selection: chosen.identified.identification.selection.clone(),
+            ..options.clone()
+        };
+        chosen.identified = identify(nominal, campaign, pairs, &with_test)?;
+    }
+    Ok(())
+}
+
+/// The selection when one candidate's fit failed: the other is chosen, there being no
+/// comparison to make, and the reason says which failed and why.
+fn the_only_fitted(
+    mut fitted: CandidateEvaluation,
+    failure: CandidateFailure,
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    validation: Option<&Campaign>,
+) -> Result<ModelSelection, IdentifyError> {
+    let termination = &fitted.identified.identification.report.termination;
+    let convergence = if termination.converged() {
+        String::new()
+    } else {
+        format!(" (its own solve did not converge: {termination})")
+    };
+    let reason = format!(
+        "the {} model could not be fitted ({}), so the {} model, the only candidate fitted, \
+         is chosen{convergence}",
+        failure.model.name(),
+        failure.error,
+        fitted.model.name(),
+    );
+    fitted.chosen = true;
+    with_outlier_handling(&mut fitted, nominal, campaign, pairs, options)?;
+    Ok(ModelSelection {
+        chosen: fitted.model,
+        candidates: vec![fitted],
+        failed: vec![failure],
         reason,
         validation_before: validation.map(|v| predict_distances(nominal, v)),
     })
