@@ -87,6 +87,23 @@ pub enum IdentifyError {
         /// The null-space directions in named parameters, one per line.
         combinations: String,
     },
+    /// A defect of the parallelograms selected for a geometry without a `[parallelogram]`
+    /// section (the defects act through its spacings and lever arms, drawing values).
+    #[error(
+        "`{name}` is a defect of the forearm parallelograms, but the geometry has no [parallelogram] section giving their spacings and lever arms"
+    )]
+    DefectsWithoutParallelogram {
+        /// The first defect selected.
+        name: String,
+    },
+    /// A formulation or step asked for defects of the parallelograms, which it does not model.
+    #[error(
+        "{what} does not model the forearm parallelograms of a geometry with a [parallelogram] section: identify the defects with the distance or position formulation (and `outliers = \"keep\"`)"
+    )]
+    DefectsNotModelled {
+        /// What does not model them.
+        what: &'static str,
+    },
     /// A pair refers to a row or id that does not exist.
     #[error("{path}:{line}: pair refers to `{reference}`, which is not a measurement row or id")]
     BadPair {

@@ -55,6 +55,7 @@
 //! | eq. 25, positions least squares | `problem/position.rs`, `pipeline/positions.rs` |
 //! | identifiability and uncertainty (beyond the paper) | `analysis/` |
 //! | the inverse formulation (beyond the paper) | `problem/inverse.rs`, `pipeline/inverse.rs` |
+//! | the defects of the forearm parallelograms (beyond the paper) | [`ParameterSelection`] (`defects`), `problem/parallelogram.rs`, `analysis/parallelogram.rs` |
 //!
 //! ```
 //! use par4_identify::{Campaign, IdentifyOptions, PairSelection, identify_distances};
@@ -129,7 +130,10 @@ pub use problem::distance::DistanceProblem;
 pub use problem::distance_streamed::StreamedDistanceProblem;
 pub use problem::position::FRAME_PARAMETER_NAMES;
 pub use problem::{cold_poses, measured_distances};
-pub use selection::{ParameterSelection, TIED_TILT_NAMES};
+pub use selection::{
+    DEFECT_COLUMN_OFFSET, DEFECTS_SHORTHAND, ParameterSelection, SELECTABLE_PARAMETER_COUNT,
+    TIED_TILT_NAMES, selectable_parameter_kind, selectable_parameter_name,
+};
 pub use solver::{
     BlockResult, BlockSparseProblem, Corrector, EvaluationFailed, FactorizationCounts,
     LeastSquaresProblem, LmOptions, LmReport, LmResult, LmWorkspace, Loss, LossValue,

@@ -1,12 +1,19 @@
 use par4_model::{
-    EXTENDED_PARAMETER_COUNT, EXTENDED_PARAMETER_NAMES, Geometry, PARAMETER_COUNT, PARAMETER_NAMES,
-    ParameterKind, extended_parameter_index, parameter_kind, tilt_index,
+    EXTENDED_PARAMETER_COUNT, EXTENDED_PARAMETER_NAMES, Geometry, PARALLELOGRAM_PARAMETER_COUNT,
+    PARALLELOGRAM_PARAMETER_NAMES, PARAMETER_COUNT, PARAMETER_NAMES, ParallelogramGeometry,
+    ParameterKind, extended_parameter_index, parallelogram_parameter_index,
+    parallelogram_parameter_kind, parameter_kind, tilt_index,
 };
 
 use crate::IdentifyError;
 
 /// The parameters to identify: a named subset of the extended vector of par4-model (the 29 of
-/// K, then the tilts `tilt0..tilt3` of the motor axes), in vector order.
+/// K, then the tilts `tilt0..tilt3` of the motor axes) and of the 24 defects of the forearm
+/// parallelograms (`rod_difference0` .. `plate_bar_vertical3`, index
+/// [`DEFECT_COLUMN_OFFSET`] + their index in the defect vector), in that order.
+///
+/// The defects need a geometry with a `[parallelogram]` section, which gives the drawing
+/// values (spacings, lever arms) they act through; [`DEFECTS_SHORTHAND`] names all 24.
 ///
 /// Besides single entries, a column can be a *tied pair of tilts*: `tilt02` sets
 /// beta_0 = beta_2 to one value and `tilt13` sets beta_1 = beta_3. These are the tilts with no
@@ -28,6 +35,33 @@ struct SelectedColumn {
 
 /// The tied tilt pairs: name, the chain that leads, the opposite chain that follows it.
 pub const TIED_TILT_NAMES: [&str; 2] = ["tilt02", "tilt13"];
+
+/// Index of the first defect in a selection's index space: the defects follow the extended
+/// vector.
+pub const DEFECT_COLUMN_OFFSET: usize = EXTENDED_PARAMETER_COUNT;
+
+/// Size of a selection's index space: the extended vector and the defect vector.
+pub const SELECTABLE_PARAMETER_COUNT: usize =
+    EXTENDED_PARAMETER_COUNT + PARALLELOGRAM_PARAMETER_COUNT;
+
+/// The name that selects all 24 defects of the parallelograms at once.
+pub const DEFECTS_SHORTHAND: &str = "defects";
+
+/// The name of entry `index` of a selection's index space.
+pub fn selectable_parameter_name(index: usize) -> &'static str {
+    match index.checked_sub(DEFECT_COLUMN_OFFSET) {
+        Some(d) => PARALLELOGRAM_PARAMETER_NAMES[d],
+        None => EXTENDED_PARAMETER_NAMES[index],
+    }
+}
+
+/// The kind (length or angle) of entry `index` of a selection's index space.
+pub fn selectable_parameter_kind(index: usize) -> ParameterKind {
+    match index.checked_sub(DEFECT_COLUMN_OFFSET) {
+        Some(d) => parallelogram_parameter_kind(d),
+        None => parameter_kind(index),
+    }
+}
 
 fn tied_tilt(name: &str) -> Option<SelectedColumn> {
     let chain = TIED_TILT_NAMES.iter().position(|n| *n == name)?;
@@ -85,18 +119,34 @@ impl ParameterSelection {
         }
     }
 
-    /// A selection from names such as `["arm0", "forearm0", "h", "tilt02"]`: any name of the
-    /// extended vector, or a tied tilt pair of [`TIED_TILT_NAMES`]; sorted into vector order.
-    /// A tilt named both alone and in a pair is refused as a duplicate.
+    /// A selection from names such as `["arm0", "forearm0", "h", "tilt02", "rod_difference1"]`:
+    /// any name of the extended vector, a tied tilt pair of [`TIED_TILT_NAMES`], a defect of
+    /// the parallelograms, or [`DEFECTS_SHORTHAND`] for all 24; sorted into index order.
+    /// A tilt named both alone and in a pair is refused as a duplicate, and so is a defect
+    /// named both alone and through the shorthand.
     pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, IdentifyError> {
         let mut columns: Vec<SelectedColumn> = Vec::with_capacity(names.len());
+        let mut expanded: Vec<&str> = Vec::with_capacity(names.len());
         for name in names {
             let name = name.as_ref();
+            if name == DEFECTS_SHORTHAND {
+                expanded.extend(PARALLELOGRAM_PARAMETER_NAMES);
+            } else {
+                expanded.push(name);
+            }
+        }
+        for name in expanded {
             let column = match extended_parameter_index(name) {
                 Some(index) => SelectedColumn { index, tied: None },
-                None => tied_tilt(name).ok_or_else(|| IdentifyError::UnknownParameter {
-                    name: name.to_owned(),
-                })?,
+                None => match parallelogram_parameter_index(name) {
+                    Some(d) => SelectedColumn {
+                        index: DEFECT_COLUMN_OFFSET + d,
+                        tied: None,
+                    },
+                    None => tied_tilt(name).ok_or_else(|| IdentifyError::UnknownParameter {
+                        name: name.to_owned(),
+                    })?,
+                },
             };
             let entries = |c: &SelectedColumn| [Some(c.index), c.tied];
             let overlaps = columns.iter().any(|c| {
@@ -130,10 +180,44 @@ impl ParameterSelection {
         self.columns[column].tied
     }
 
-    /// Whether some column is a tilt, so that the Jacobians need the derivatives with respect
-    /// to the tilts (the 33 columns of the extended vector rather than K's 29).
+    /// Whether some column is a tilt or a defect, so that the Jacobians need the derivatives
+    /// with respect to the tilts (the 33 columns of the extended vector rather than K's 29).
     pub fn is_extended(&self) -> bool {
         self.columns.iter().any(|c| c.index >= PARAMETER_COUNT)
+    }
+
+    /// Whether some column is a defect of the parallelograms.
+    pub fn has_defects(&self) -> bool {
+        self.columns.iter().any(|c| c.index >= DEFECT_COLUMN_OFFSET)
+    }
+
+    /// This selection without its defect columns (for a formulation that does not model the
+    /// parallelograms), or `None` when nothing else is selected.
+    pub fn without_defects(&self) -> Option<Self> {
+        let columns: Vec<SelectedColumn> = self
+            .columns
+            .iter()
+            .copied()
+            .filter(|c| c.index < DEFECT_COLUMN_OFFSET)
+            .collect();
+        (!columns.is_empty()).then(|| Self::of_columns(columns))
+    }
+
+    /// Refuses a selection of defects for a geometry without a `[parallelogram]` section: the
+    /// defects act through its spacings and lever arms, which come from the drawing.
+    pub fn check_geometry(&self, geometry: &Geometry) -> Result<(), IdentifyError> {
+        match self
+            .columns
+            .iter()
+            .find(|c| c.index >= DEFECT_COLUMN_OFFSET)
+        {
+            Some(c) if geometry.parallelogram.is_none() => {
+                Err(IdentifyError::DefectsWithoutParallelogram {
+                    name: selectable_parameter_name(c.index).to_owned(),
+                })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Number of selected parameters.
@@ -152,7 +236,7 @@ impl ParameterSelection {
             .iter()
             .map(|c| match c.tied {
                 Some(_) => TIED_TILT_NAMES[c.index - PARAMETER_COUNT],
-                None => EXTENDED_PARAMETER_NAMES[c.index],
+                None => selectable_parameter_name(c.index),
             })
             .collect()
     }
@@ -161,20 +245,30 @@ impl ParameterSelection {
     pub fn kinds(&self) -> Vec<ParameterKind> {
         self.columns
             .iter()
-            .map(|c| parameter_kind(c.index))
+            .map(|c| selectable_parameter_kind(c.index))
             .collect()
     }
 
     /// The selected values of a geometry (mm, rad); a tied pair reads its leading tilt (and
     /// [`Self::insert`] then sets the other to it: a geometry whose opposite tilts differ
     /// becomes one whose rigid part is zero, beta_2 = beta_0 and beta_3 = beta_1).
+    /// A defect reads the geometry's `[parallelogram]` section (zero without one).
     pub fn extract(&self, geometry: &Geometry) -> Vec<f64> {
         let k = geometry.to_extended_vector();
-        self.columns.iter().map(|c| k[c.index]).collect()
+        let defects = geometry
+            .parallelogram
+            .map_or([0.0; PARALLELOGRAM_PARAMETER_COUNT], |p| p.defect_vector());
+        self.columns
+            .iter()
+            .map(|c| match c.index.checked_sub(DEFECT_COLUMN_OFFSET) {
+                Some(d) => defects[d],
+                None => k[c.index],
+            })
+            .collect()
     }
 
     /// `base` with the selected parameters replaced by `values` (both entries of a tied pair),
-    /// as an extended vector.
+    /// as an extended vector; the defect columns are not in it (see [`Self::defects_of`]).
     pub fn insert(
         &self,
         base: &[f64; EXTENDED_PARAMETER_COUNT],
@@ -182,6 +276,9 @@ impl ParameterSelection {
     ) -> [f64; EXTENDED_PARAMETER_COUNT] {
         let mut k = *base;
         for (c, &v) in self.columns.iter().zip(values) {
+            if c.index >= DEFECT_COLUMN_OFFSET {
+                continue;
+            }
             k[c.index] = v;
             if let Some(t) = c.tied {
                 k[t] = v;
@@ -190,7 +287,9 @@ impl ParameterSelection {
         k
     }
 
-    /// The geometry of `base` with the selected parameters set to `values`, validated.
+    /// The geometry of `base` with the selected parameters of the extended vector set to
+    /// `values`, validated, without a `[parallelogram]` section (the defect columns are left
+    /// out: [`Self::geometry_of`] keeps them).
     pub fn geometry(
         &self,
         base: &[f64; EXTENDED_PARAMETER_COUNT],
@@ -199,9 +298,45 @@ impl ParameterSelection {
         Geometry::from_extended_vector(&self.insert(base, values))
     }
 
+    /// `base`'s parallelograms with the selected defects set to `values` (the columns of
+    /// the selection, all of them), validated.
+    pub fn defects_of(
+        &self,
+        base: &ParallelogramGeometry,
+        values: &[f64],
+    ) -> Result<ParallelogramGeometry, par4_model::ModelError> {
+        if !self.has_defects() {
+            return Ok(*base);
+        }
+        let mut p = base.defect_vector();
+        for (c, &v) in self.columns.iter().zip(values) {
+            if let Some(d) = c.index.checked_sub(DEFECT_COLUMN_OFFSET) {
+                p[d] = v;
+            }
+        }
+        base.with_defect_vector(&p)
+    }
+
+    /// The whole geometry of `base` with the selected parameters set to `values`: K and the
+    /// tilts, and the selected defects in `base`'s `[parallelogram]` section (kept with its
+    /// drawing values), validated.
+    pub fn geometry_of(
+        &self,
+        base: &Geometry,
+        values: &[f64],
+    ) -> Result<Geometry, par4_model::ModelError> {
+        let geometry = self.geometry(&base.to_extended_vector(), values)?;
+        let parallelogram = match &base.parallelogram {
+            Some(p) => Some(self.defects_of(p, values)?),
+            None => None,
+        };
+        geometry.with_parallelogram(parallelogram)
+    }
+
     /// The derivatives over the selected columns of a row of derivatives over the extended
-    /// vector (`full` of 29 entries when no tilt is selected, else 33): a tied pair's column is
-    /// the sum of its two entries' (chain rule). Writes `out[..self.len()]`.
+    /// vector (`full` of 29 entries when no tilt is selected, else 33, and
+    /// [`SELECTABLE_PARAMETER_COUNT`] with the defects): a tied pair's column is the sum of
+    /// its two entries' (chain rule). Writes `out[..self.len()]`.
     pub fn project(&self, full: &[f64], out: &mut [f64]) {
         for (o, c) in out.iter_mut().zip(&self.columns) {
             *o = full[c.index] + c.tied.map_or(0.0, |t| full[t]);

@@ -117,6 +117,8 @@ pub struct IdentifyJob {
     pub plan: Option<PlanRows>,
     /// Indices into [`PARAMETER_NAMES`] of the parameters to identify, ascending (`parameters`).
     pub parameters: Vec<usize>,
+    /// The defects of the parallelograms in `parameters` (names, vector order).
+    pub defects: Vec<&'static str>,
     /// What the residuals are (`mode`).
     pub mode: ResidualMode,
     /// Where the distance solve starts (`start`, mode "distances" only).
@@ -257,9 +259,17 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
                 })
             }
         };
-        let parameters = match raw.parameters {
-            Some(list) => select_parameters(&list, source)?,
-            None => default_parameters(),
+        let (parameters, defects) = match raw.parameters {
+            Some(list) => {
+                let (rest, defects) = super::defects::split_defects(list, source)?;
+                let parameters = if rest.get_ref().is_empty() && !defects.is_empty() {
+                    Vec::new()
+                } else {
+                    select_parameters(&rest, source)?
+                };
+                (parameters, defects)
+            }
+            None => (default_parameters(), Vec::new()),
         };
         let solver = SolverSettings::try_from(Located {
             raw: raw.solver,
@@ -330,6 +340,7 @@ impl TryFrom<Located<'_, RawIdentifyJob>> for IdentifyJob {
             pairs,
             plan,
             parameters,
+            defects,
             mode,
             start,
             allow_rank_deficient: raw.allow_rank_deficient,
@@ -388,11 +399,12 @@ impl IdentifyJob {
         names
     }
 
-    /// The names of the selected parameters, in vector order.
+    /// The names of the selected parameters, in vector order: those of K, then the defects.
     pub fn parameter_names(&self) -> Vec<&'static str> {
         self.parameters
             .iter()
             .map(|&i| PARAMETER_NAMES[i])
+            .chain(self.defects.iter().copied())
             .collect()
     }
 
@@ -467,7 +479,7 @@ impl IdentifyJob {
              output {}",
             self.nominal_path.display(),
             self.measurements.describe(),
-            self.parameters.len(),
+            self.parameter_names().len(),
             s.ftol,
             s.xtol,
             s.gtol,
@@ -507,6 +519,37 @@ mod tests {
             let e = s.error(&format!("{HEAD}measurements = \"points.csv\"\n{line}\n"));
             assert!(e.contains(expected), "{line}: {e}");
         }
+    }
+
+    #[test]
+    fn defects_in_parameters_reach_the_typed_config_and_are_checked() {
+        let s = Scratch::new();
+        let base = format!("{HEAD}measurements = \"points.csv\"\n");
+        let job = s.identify(&format!(
+            "{base}parameters = [\"plate_bar_vertical2\", \"h\", \"rod_difference0\"]\n"
+        ));
+        assert_eq!(
+            job.parameter_names(),
+            ["h", "rod_difference0", "plate_bar_vertical2"]
+        );
+        let job = s.identify(&format!("{base}parameters = [\"arm0\", \"defects\"]\n"));
+        assert_eq!(job.parameter_names().len(), 25);
+        assert_eq!(job.parameter_names()[1], "rod_difference0");
+        let job = s.identify(&format!("{base}parameters = [\"defects\"]\n"));
+        assert_eq!(job.parameter_names().len(), 24);
+        let e = s.error(&format!(
+            "{base}parameters = [\"arm0\", \"defects\", \"rod_difference3\"]\n"
+        ));
+        assert!(
+            e.contains(
+                "`rod_difference3` selects `rod_difference3`, which is already in `parameters`"
+            ),
+            "{e}"
+        );
+        let e = s.error(&format!(
+            "{base}parameters = [\"arm0\", \"rod_diference3\"]\n"
+        ));
+        assert!(e.contains("unknown parameter `rod_diference3`"), "{e}");
     }
 
     #[test]

@@ -30,6 +30,7 @@ use anyhow::{Context as _, bail};
 use serde::Deserialize;
 use toml::Spanned;
 
+mod defects;
 mod identify;
 mod loss;
 mod measurements;

@@ -1,7 +1,9 @@
 //! Identifiability: the numerical rank of the scaled Jacobian and its null space, each
 //! direction written in named parameters and recognised when it is a rigid motion of the base.
 
-use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry};
+use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, PARALLELOGRAM_PARAMETER_COUNT};
+
+use super::parallelogram::describe_defect_direction;
 
 use super::ColumnInfo;
 use super::spectrum::ScaledSvd;
@@ -177,9 +179,13 @@ fn name_null_space(
                 .collect();
             let expression = format_terms(&terms);
             let mut full = [0.0; EXTENDED_PARAMETER_COUNT];
+            let mut defects = [0.0; PARALLELOGRAM_PARAMETER_COUNT];
             let mut outside_geometry = false;
             for (i, &v) in r.iter().enumerate() {
                 match columns[i].geometry_index {
+                    Some(k) if k >= EXTENDED_PARAMETER_COUNT => {
+                        defects[k - EXTENDED_PARAMETER_COUNT] = v;
+                    }
                     Some(k) => {
                         full[k] = v;
                         if let Some(t) = columns[i].tied_index {
@@ -189,7 +195,9 @@ fn name_null_space(
                     None => outside_geometry |= v.abs() > 1e-9,
                 }
             }
-            let meaning = if outside_geometry {
+            let meaning = if defects.iter().any(|v| v.abs() > 1e-9) {
+                describe_defect_direction(&defects)
+            } else if outside_geometry {
                 "these unknowns compensate each other exactly for the measured poses".to_owned()
             } else {
                 describe_direction(&full, &generators)

@@ -12,6 +12,7 @@
 //!   information matrix.
 
 mod identifiability;
+mod parallelogram;
 mod spectrum;
 mod statistics;
 mod uncertainty;
@@ -39,8 +40,9 @@ pub struct ColumnInfo {
     pub name: String,
     /// Length or angle, for units.
     pub kind: par4_model::ParameterKind,
-    /// Its index in the extended vector (the 29 of K, then the tilts), if it is a geometric
-    /// parameter; for a tied pair of tilts, the leading tilt's.
+    /// Its index in the extended vector (the 29 of K, then the tilts, then the defects of the
+    /// parallelograms from [`crate::DEFECT_COLUMN_OFFSET`]), if it is a geometric parameter;
+    /// for a tied pair of tilts, the leading tilt's.
     pub geometry_index: Option<usize>,
     /// For a tied pair of tilts, the index of the tilt that follows the leading one.
     pub tied_index: Option<usize>,
@@ -55,7 +57,7 @@ impl ParameterSelection {
             .enumerate()
             .map(|(column, (&i, name))| ColumnInfo {
                 name: name.to_owned(),
-                kind: par4_model::parameter_kind(i),
+                kind: crate::selection::selectable_parameter_kind(i),
                 geometry_index: Some(i),
                 tied_index: self.tied_index(column),
             })

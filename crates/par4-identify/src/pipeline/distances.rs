@@ -55,6 +55,7 @@ pub fn identify_distances(
     options: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
     campaign.check_pairs(pairs, options.selection.len())?;
+    options.selection.check_geometry(nominal)?;
     let nominal_poses = fkm_each(nominal, campaign.joints());
     if let Some(first) = nominal_poses.iter().position(Result::is_err) {
         return match options.start {
@@ -212,7 +213,7 @@ impl<'a> Engine<'a> {
         let selection = &options.selection;
         let x0 = selection.extract(geometry);
         let rcond = options.solver.rank_rcond;
-        let identified = |x: &[f64]| selection.geometry(&before.nominal.to_extended_vector(), x);
+        let identified = |x: &[f64]| selection.geometry_of(&before.nominal, x);
         let (solution, measured) = match &mut self {
             Self::Dense { problem, jacobian } => {
                 let result = levenberg_marquardt(problem, &x0, &options.solver);
@@ -381,6 +382,11 @@ fn assembled(
 /// The options of the inverse stage of a two-stage identification.
 fn inverse_stage_options(options: &IdentifyOptions) -> IdentifyOptions {
     let mut stage = options.clone();
+    // The IKM residuals do not model the parallelograms: their defects stay at the nominal's
+    // values in this stage and are identified by the distance solve that follows.
+    if let Some(selection) = options.selection.without_defects() {
+        stage.selection = selection;
+    }
     stage.solver.max_iterations = options
         .solver
         .max_iterations

@@ -191,6 +191,11 @@ pub(crate) fn fit_inverse(
     stage: Stage,
 ) -> Result<InverseFit, IdentifyError> {
     let selection = &options.selection;
+    if selection.has_defects() {
+        return Err(IdentifyError::DefectsNotModelled {
+            what: "the inverse formulation",
+        });
+    }
     let ns = selection.len() + 6;
     let (joints, points) = (campaign.joints(), campaign.points());
     let model = nominal.kinematics();
@@ -366,10 +371,15 @@ pub(crate) fn fit_inverse(
         row.id = campaign.id(row.index);
     }
     let m = 4 * used.len();
-    let geometry = problem.geometry(&x).ok_or(IdentifyError::NotEvaluable {
-        stage: Stage::Solution,
-        what: "the identified geometry",
-    })?;
+    // The IKM residuals are those of perfect parallelograms: the geometry keeps the nominal's
+    // parallelograms as they are (docs/extended-model.md).
+    let geometry = problem
+        .geometry(&x)
+        .ok_or(IdentifyError::NotEvaluable {
+            stage: Stage::Solution,
+            what: "the identified geometry",
+        })?
+        .with_parallelogram(nominal.parallelogram)?;
     let context = problem
         .context(&x)
         .map_err(|_| IdentifyError::NotEvaluable {

@@ -92,6 +92,11 @@ impl<'a> Leverage<'a> {
     fn of(result: &Identified, joints: &'a [Joints], formulation: Formulation) -> Option<Self> {
         let id = &result.identification;
         let sigma = id.uncertainty.sigma.filter(|s| s.is_finite() && *s > 0.0)?;
+        // The leverage is that of the model with perfect parallelograms (its rows take dx/dK
+        // over the extended vector); a selection of defects has none here.
+        if id.selection.has_defects() {
+            return None;
+        }
         let columns: Vec<usize> = id.selection.indices().to_vec();
         let n = columns.len();
         let std = id.uncertainty.std.get(..n)?;

@@ -5,8 +5,8 @@
 use faer::Mat;
 use par4_model::Geometry;
 
+use super::IdentifyOptions;
 use super::result::{Before, Identification, PositionIdentification, ResidualStats, Solution};
-use super::{IdentifyOptions, model_distances};
 use crate::analysis::{analyse_identifiability, analyse_solution, with_frame_columns};
 use crate::problem::position::PositionProblem;
 use crate::problem::{cold_poses, measured_distances};
@@ -26,6 +26,7 @@ pub fn identify_positions(
     let selection = &options.selection;
     let n = selection.len() + 6;
     campaign.check_pairs(pairs, 0)?;
+    selection.check_geometry(nominal)?;
     if 3 * campaign.len() < n {
         return Err(IdentifyError::TooFewResiduals {
             residuals: 3 * campaign.len(),
@@ -64,7 +65,7 @@ pub fn identify_positions(
     if problem.residuals(&x0, &mut residuals_before).is_err() {
         return Err(failure(&problem, Stage::Nominal, "the nominal geometry"));
     }
-    let distances_before = model_distances(problem.trial_poses(), pairs);
+    let distances_before = measured_distances(problem.trial_points(), pairs);
     if problem.jacobian(&x0, jacobian.as_mut()).is_err() {
         return Err(failure(&problem, Stage::Nominal, "the nominal geometry"));
     }
@@ -73,7 +74,7 @@ pub fn identify_positions(
     identifiability_before.refuse_unless(options.solver.allow_rank_deficient)?;
     let result = levenberg_marquardt(&mut problem, &x0, &options.solver);
     let (k, _) = problem.split(&result.x);
-    let geometry = selection.geometry(&nominal.to_extended_vector(), k)?;
+    let geometry = selection.geometry_of(nominal, k)?;
     let mut residuals_after = vec![0.0; m];
     if problem.residuals(&result.x, &mut residuals_after).is_err()
         || problem.jacobian(&result.x, jacobian.as_mut()).is_err()
@@ -113,7 +114,7 @@ pub fn identify_positions(
     };
     let solution = Solution {
         geometry,
-        model_distances: model_distances(&poses, pairs),
+        model_distances: measured_distances(problem.accepted_points(), pairs),
         identifiability: identifiability_after,
         uncertainty,
         report: result.report,

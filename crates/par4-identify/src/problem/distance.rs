@@ -8,6 +8,7 @@ use super::measured_distances;
 use super::point_noise::{PointNoise, distance_point_noise};
 use super::tracking::ModeTracker;
 use crate::campaign::point_distance;
+use crate::selection::SELECTABLE_PARAMETER_COUNT;
 use crate::solver::{EvaluationFailed, LeastSquaresProblem};
 use crate::{Campaign, ParameterSelection, RowFailure};
 
@@ -93,7 +94,7 @@ impl<'a> DistanceProblem<'a> {
             points: campaign.points(),
             pairs,
             measured: measured_distances(campaign.points(), pairs),
-            tracker: ModeTracker::new(geometry, joints, start_poses, selection.len()),
+            tracker: ModeTracker::new(geometry, joints, start_poses, selection),
             directions: vec![[0.0; 3]; pairs.len()],
             residual_memo: Memo::new(selection.len(), vec![0.0; pairs.len()]),
             jacobian_memo: Memo::new(
@@ -160,11 +161,10 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
             .geometry(&self.base, x)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
-            .evaluate(geometry.kinematics(), x, self.joints)?;
-        let poses = &self.tracker.trial_poses;
+            .evaluate_geometry(&geometry, self.selection, x, self.joints)?;
+        let points = &self.tracker.trial_points;
         for (k, &(a, b)) in self.pairs.iter().enumerate() {
-            residuals[k] =
-                point_distance(poses[a].position(), poses[b].position()) - self.measured[k];
+            residuals[k] = point_distance(points[a], points[b]) - self.measured[k];
         }
         self.residual_memo.value.copy_from_slice(residuals);
         self.residual_memo.store(x);
@@ -185,9 +185,9 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         // The solver only asks for the Jacobian at the point it has just accepted.
         self.tracker.accept(x, self.joints, self.selection)?;
         let n = self.selection.len();
-        let poses = &self.tracker.accepted_poses;
+        let points = &self.tracker.accepted_points;
         for (k, &(a, b)) in self.pairs.iter().enumerate() {
-            let (pa, pb) = (poses[a].position(), poses[b].position());
+            let (pa, pb) = (points[a], points[b]);
             let d = point_distance(pa, pb);
             // The distance gradient is the unit vector between the two points; a pair of
             // coincident points carries no information on the parameters.
@@ -206,7 +206,7 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         // row-major buffer and then written column by column, because faer stores columns
         // contiguously: writing across a row of a 7140-row Jacobian would touch n cache lines
         // per residual.
-        let mut rows = [[0.0; EXTENDED_PARAMETER_COUNT]; PAIRS_PER_BLOCK];
+        let mut rows = [[0.0; SELECTABLE_PARAMETER_COUNT]; PAIRS_PER_BLOCK];
         for (block, (pairs, directions)) in self
             .pairs
             .chunks(PAIRS_PER_BLOCK)

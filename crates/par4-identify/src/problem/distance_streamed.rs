@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use super::point_noise::{PointNoise, distance_point_noise};
 use super::tracking::ModeTracker;
 use crate::campaign::point_distance;
+use crate::selection::SELECTABLE_PARAMETER_COUNT;
 use crate::solver::{CompensatedSum, EvaluationFailed, Loss, NormalEquationsProblem};
 use crate::{Campaign, ParameterSelection, RowFailure};
 
@@ -240,7 +241,7 @@ impl<'a> StreamedDistanceProblem<'a> {
             joints,
             points,
             pairs,
-            tracker: ModeTracker::new(nominal, joints, start_poses, n),
+            tracker: ModeTracker::new(nominal, joints, start_poses, selection),
             accumulators: vec![Accumulator::new(n); blocks.len()],
             blocks,
             transposed: vec![0.0; joints.len() * n * 3],
@@ -304,11 +305,11 @@ impl<'a> StreamedDistanceProblem<'a> {
     /// D^n of every pair at the poses of the last `normal_equations` point, in pair order:
     /// O(pairs) memory, for reports only.
     pub fn model_distances(&self) -> Vec<f64> {
-        let poses = &self.tracker.accepted_poses;
+        let points = &self.tracker.accepted_points;
         let mut out = Vec::with_capacity(self.pairs.len());
         for &block in &self.blocks {
             self.pairs.for_each_in(block, |a, b| {
-                out.push(point_distance(poses[a].position(), poses[b].position()));
+                out.push(point_distance(points[a], points[b]));
             });
         }
         out
@@ -330,7 +331,7 @@ impl<'a> StreamedDistanceProblem<'a> {
             .geometry(&self.base, x)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
-            .evaluate(geometry.kinematics(), x, self.joints)?;
+            .evaluate_geometry(&geometry, self.selection, x, self.joints)?;
         self.evaluated_x = Some(x.to_vec());
         Ok(())
     }
@@ -350,7 +351,7 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
         self.evaluate(x)?;
         let with_reduction = self.accepted_is_linearised;
         let (pairs, points) = (self.pairs, self.points);
-        let (trial, accepted) = (&self.tracker.trial_poses, &self.tracker.accepted_poses);
+        let (trial, accepted) = (&self.tracker.trial_points, &self.tracker.accepted_points);
         let loss = self.loss;
         let robust = !loss.is_squared();
         self.accumulators
@@ -360,13 +361,12 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                 acc.clear();
                 pairs.for_each_in(block, |a, b| {
                     let measured = point_distance(points[a], points[b]);
-                    let r = point_distance(trial[a].position(), trial[b].position()) - measured;
+                    let r = point_distance(trial[a], trial[b]) - measured;
                     if robust {
                         let cost = loss.evaluate(r * r).rho;
                         acc.sum_of_squares.add_product(cost, 1.0);
                         if with_reduction {
-                            let r0 = point_distance(accepted[a].position(), accepted[b].position())
-                                - measured;
+                            let r0 = point_distance(accepted[a], accepted[b]) - measured;
                             acc.reduction
                                 .add_product(loss.evaluate(r0 * r0).rho - cost, 1.0);
                         }
@@ -376,8 +376,7 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                     if with_reduction {
                         // The product form of the dense solver: the residuals at the accepted
                         // point are recomputed from its poses instead of being stored.
-                        let r0 = point_distance(accepted[a].position(), accepted[b].position())
-                            - measured;
+                        let r0 = point_distance(accepted[a], accepted[b]) - measured;
                         acc.reduction.add_product(r0 - r, r0 + r);
                     }
                 });
@@ -417,7 +416,7 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                 }
             }
             let (pairs, points, transposed) = (self.pairs, self.points, &self.transposed);
-            let poses = &self.tracker.accepted_poses;
+            let model_points = &self.tracker.accepted_points;
             let loss = self.loss;
             let robust = !loss.is_squared();
             self.accumulators
@@ -425,9 +424,9 @@ impl NormalEquationsProblem for StreamedDistanceProblem<'_> {
                 .zip(&self.blocks)
                 .for_each(|(acc, &block)| {
                     acc.clear();
-                    let mut g = [0.0; EXTENDED_PARAMETER_COUNT];
+                    let mut g = [0.0; SELECTABLE_PARAMETER_COUNT];
                     pairs.for_each_in(block, |a, b| {
-                        let (pa, pb) = (poses[a].position(), poses[b].position());
+                        let (pa, pb) = (model_points[a], model_points[b]);
                         let d = point_distance(pa, pb);
                         let r = d - point_distance(points[a], points[b]);
                         // The corrected pair: J~^T J~ = c_h g g^T and J~^T r~ = c_g g r.

@@ -9,11 +9,14 @@
 //!   plate rotation per point (block sparse);
 //! - [`point_noise`]: how the noise of the measured points reaches the distances, for the
 //!   uncertainty of the estimates;
-//! - [`tracking`]: how the nested formulations follow each point's assembly mode.
+//! - [`tracking`]: how the nested formulations follow each point's assembly mode;
+//! - [`parallelogram`]: the measured point (the reflector) and its derivatives with
+//!   non-perfect forearm parallelograms, for the tracker.
 
 pub(crate) mod distance;
 pub(crate) mod distance_streamed;
 pub(crate) mod inverse;
+pub(crate) mod parallelogram;
 pub(crate) mod point_noise;
 pub(crate) mod position;
 pub(crate) mod tracking;

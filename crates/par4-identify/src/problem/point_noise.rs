@@ -9,7 +9,7 @@
 //! w_ab J_ab (w_ab the unit vector from b to a, J_ab the pair's Jacobian row): one pass over
 //! the pairs of each point, linear in the number of pairs, J never stored.
 
-use par4_model::PARAMETER_COUNT;
+use crate::selection::SELECTABLE_PARAMETER_COUNT;
 use rayon::prelude::*;
 
 use super::tracking::ModeTracker;
@@ -120,20 +120,20 @@ pub(crate) fn distance_point_noise(
 ) -> PointNoise {
     let count = points.len();
     let partners = Partners::of(listed, count);
-    let poses = &tracker.accepted_poses;
+    let model_points = &tracker.accepted_points;
     let size = count.div_ceil(GROUPS).max(1);
     let starts: Vec<usize> = (0..count).step_by(size).collect();
     let parts: Vec<PointNoise> = starts
         .into_par_iter()
         .map(|start| {
             let mut part = PointNoise::zeros(n);
-            let mut c = [[0.0; PARAMETER_COUNT]; 3];
+            let mut c = [[0.0; SELECTABLE_PARAMETER_COUNT]; 3];
             for a in start..(start + size).min(count) {
                 for row in &mut c {
-                    row.fill(0.0);
+                    row[..n].fill(0.0);
                 }
                 let sa = tracker.sensitivity(a);
-                let pa = poses[a].position();
+                let pa = model_points[a];
                 let mut trace = 0.0;
                 partners.for_each(a, |b| {
                     let Some(w) = unit(points[a], points[b]) else {
@@ -141,7 +141,7 @@ pub(crate) fn distance_point_noise(
                     };
                     trace += 1.0;
                     // A pair whose model points coincide has a zero Jacobian row.
-                    let Some(u) = unit(pa, poses[b].position()) else {
+                    let Some(u) = unit(pa, model_points[b]) else {
                         return;
                     };
                     let sb = tracker.sensitivity(b);

@@ -53,7 +53,7 @@ impl<'a> PositionProblem<'a> {
             joints: campaign.joints(),
             points: campaign.points(),
             rotation0: start_frame.rotation,
-            tracker: ModeTracker::new(geometry, campaign.joints(), start_poses, selection.len()),
+            tracker: ModeTracker::new(geometry, campaign.joints(), start_poses, selection),
         };
         (problem, x0)
     }
@@ -75,13 +75,19 @@ impl<'a> PositionProblem<'a> {
         }
     }
 
-    /// The poses of the last accepted iterate, and of the last evaluation.
+    /// The poses of the last accepted iterate.
     pub(crate) fn accepted_poses(&self) -> &[Pose] {
         &self.tracker.accepted_poses
     }
 
-    pub(crate) fn trial_poses(&self) -> &[Pose] {
-        &self.tracker.trial_poses
+    /// The model's measured points (B'_0, or the reflector with non-perfect parallelograms)
+    /// of the last accepted iterate, and of the last evaluation.
+    pub(crate) fn accepted_points(&self) -> &[[f64; 3]] {
+        &self.tracker.accepted_points
+    }
+
+    pub(crate) fn trial_points(&self) -> &[[f64; 3]] {
+        &self.tracker.trial_points
     }
 
     /// The row and cause of the last evaluation that failed.
@@ -112,12 +118,12 @@ impl LeastSquaresProblem for PositionProblem<'_> {
             .geometry(&self.base, k)
             .map_err(|_| EvaluationFailed)?;
         self.tracker
-            .evaluate(geometry.kinematics(), k, self.joints)?;
+            .evaluate_geometry(&geometry, self.selection, k, self.joints)?;
         let [r, ..] = frame_rotation(frame[0], frame[1], frame[2]);
         let r = r * self.rotation0;
         let origin = Vector3::new(frame[3], frame[4], frame[5]);
-        for (i, pose) in self.tracker.trial_poses.iter().enumerate() {
-            let seen = r * Vector3::from(pose.position()) + origin;
+        for (i, point) in self.tracker.trial_points.iter().enumerate() {
+            let seen = r * Vector3::from(*point) + origin;
             for c in 0..3 {
                 residuals[3 * i + c] = seen[c] - self.points[i][c];
             }
@@ -135,9 +141,9 @@ impl LeastSquaresProblem for PositionProblem<'_> {
         let [r, d_phi, d_gamma, d_psi] = frame_rotation(frame[0], frame[1], frame[2]);
         let r = r * self.rotation0;
         let n = self.selection.len();
-        for (i, pose) in self.tracker.accepted_poses.iter().enumerate() {
+        for (i, point) in self.tracker.accepted_points.iter().enumerate() {
             let s = self.tracker.sensitivity(i);
-            let p = self.rotation0 * Vector3::from(pose.position());
+            let p = self.rotation0 * Vector3::from(*point);
             for c in 0..n {
                 let dp = r * Vector3::new(s[c], s[n + c], s[2 * n + c]);
                 for row in 0..3 {
@@ -164,7 +170,7 @@ impl LeastSquaresProblem for PositionProblem<'_> {
 mod tests {
     use super::*;
     use faer::Mat;
-    use par4_model::{ParameterKind, parameter_kind};
+    use par4_model::ParameterKind;
 
     #[test]
     fn position_jacobian_matches_finite_differences() {
@@ -207,6 +213,46 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 8, ..Default::default() })]
+
+        /// The same over the defects of the parallelograms (and K, a tied tilt), linearised at
+        /// a geometry with defects and lever arms: the reflector and its derivatives through
+        /// the plate's state sensitivities.
+        #[test]
+        fn position_jacobian_over_the_defects_matches_finite_differences(
+            defects in proptest::collection::vec(-0.1f64..0.1, 24),
+            reflector in proptest::array::uniform3(-60.0f64..60.0),
+        ) {
+            let mut parallelogram = par4_model::ParallelogramGeometry::perfect(60.0);
+            parallelogram.reflector = reflector;
+            for (i, c) in parallelogram.chains.iter_mut().enumerate() {
+                c.plate_joint = [if i % 2 == 0 { -40.0 } else { 40.0 }, 0.0, 5.0];
+            }
+            // Lengths in mm, angles in deg: the size of each defect.
+            let defects: Vec<f64> = defects
+                .iter()
+                .enumerate()
+                .map(|(k, v)| match par4_model::parallelogram_parameter_kind(k) {
+                    ParameterKind::Length => *v,
+                    ParameterKind::Angle => v.to_radians(),
+                })
+                .collect();
+            let parallelogram = parallelogram.with_defect_vector(&defects).unwrap();
+            let mut at = Geometry::par4_nominal();
+            at.chains[1].tilt = 0.1f64.to_radians();
+            at.chains[3].tilt = 0.1f64.to_radians();
+            let at = at.with_parallelogram(Some(parallelogram)).unwrap();
+            let mut truth = at;
+            truth.chains[1].arm += 1.0;
+            let selection = ParameterSelection::from_names(&[
+                "arm1", "q_offset2", "h", "tilt13", "defects",
+            ])
+            .unwrap();
+            check_jacobian(truth, at, selection);
+        }
+    }
+
     fn check_jacobian(truth: Geometry, nominal: Geometry, selection: ParameterSelection) {
         // Joints commanded by the geometry of linearisation, so that its poses are its own.
         let model = nominal.kinematics();
@@ -222,7 +268,8 @@ mod tests {
                 25.0 * (1.1 * t).sin(),
             );
             let q = model.ikm(&pose).unwrap();
-            let p = truth.kinematics().fkm_cold(&q).unwrap().position();
+            let real = truth.parallelogram_kinematics();
+            let p = real.reflector_point(&real.fkm_cold(&q).unwrap());
             joints.push(q);
             points.push(frame.apply(p));
         }
@@ -246,7 +293,7 @@ mod tests {
         problem.jacobian(&x0, jacobian.as_mut()).unwrap();
         for col in 0..n {
             let angle = if col < selection.len() {
-                parameter_kind(selection.indices()[col]) == ParameterKind::Angle
+                crate::selectable_parameter_kind(selection.indices()[col]) == ParameterKind::Angle
             } else {
                 col < selection.len() + 3
             };

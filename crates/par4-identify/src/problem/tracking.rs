@@ -4,6 +4,8 @@ use par4_model::{
     AssemblyMode, EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose,
 };
 
+use super::parallelogram::PlateTracking;
+
 use rayon::prelude::*;
 
 use crate::solver::EvaluationFailed;
@@ -22,9 +24,20 @@ use crate::{ParameterSelection, RowFailure};
 pub(crate) struct ModeTracker {
     pub(crate) accepted_poses: Vec<Pose>,
     pub(crate) trial_poses: Vec<Pose>,
+    /// The model's measured point of every row at the accepted and the trial iterate: B'_0 of
+    /// the pose, or with non-perfect parallelograms the reflector, which turns with the plate.
+    pub(crate) accepted_points: Vec<[f64; 3]>,
+    pub(crate) trial_points: Vec<[f64; 3]>,
     assembly_modes: Vec<Option<AssemblyMode>>,
-    /// Per point, dx/dK (4 rows: X, Y, Z, theta) over the selected parameters, row-major.
-    sensitivities: Vec<[f64; 4 * EXTENDED_PARAMETER_COUNT]>,
+    /// Per point, the derivatives of the measured point and of theta (4 rows: x, y, z, theta)
+    /// over the selected parameters, row-major: 4 n entries per point.
+    sensitivities: Vec<f64>,
+    /// With a `[parallelogram]` section: the plate's rotation and the state sensitivities
+    /// (`problem/parallelogram.rs`); `None` on the paper's path.
+    plate: Option<PlateTracking>,
+    /// On the paper's path, the reflector's offset from B'_0 of a perfect `[parallelogram]`
+    /// section (zero without one): the plate does not turn, so the offset is a constant.
+    offset: [f64; 3],
     accepted_x: Vec<f64>,
     has_sensitivities: bool,
     trial_kinematics: Option<Kinematics>,
@@ -50,19 +63,34 @@ impl ModeTracker {
         nominal: &Geometry,
         joints: &[Joints],
         start_poses: Vec<Pose>,
-        parameters: usize,
+        selection: &ParameterSelection,
     ) -> Self {
+        let parameters = selection.len();
         let model = nominal.kinematics();
         let assembly_modes = joints
             .iter()
             .zip(&start_poses)
             .map(|(q, p)| model.assembly_mode(p, q))
             .collect();
+        let mut start_poses = start_poses;
+        let offset = reflector_offset(nominal);
+        let mut points: Vec<[f64; 3]> = start_poses
+            .iter()
+            .map(|p| offset_point(p.position(), offset))
+            .collect();
+        let mut plate = PlateTracking::new(nominal, selection, joints.len());
+        if let Some(plate) = plate.as_mut() {
+            plate.settle(nominal, joints, &mut start_poses, &mut points);
+        }
         Self {
             trial_poses: start_poses.clone(),
             accepted_poses: start_poses,
+            trial_points: points.clone(),
+            accepted_points: points,
             assembly_modes,
-            sensitivities: vec![[0.0; 4 * EXTENDED_PARAMETER_COUNT]; joints.len()],
+            sensitivities: vec![0.0; joints.len() * 4 * parameters],
+            plate,
+            offset,
             accepted_x: vec![0.0; parameters],
             has_sensitivities: false,
             trial_kinematics: None,
@@ -84,13 +112,14 @@ impl ModeTracker {
         let (accepted_x, accepted_poses) = (&self.accepted_x, &self.accepted_poses);
         let (sensitivities, assembly_modes) = (&self.sensitivities, &self.assembly_modes);
         let has_sensitivities = self.has_sensitivities;
+        let offset = self.offset;
         let norm =
             |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
         let follow = |i: usize| -> Result<Pose, RowFailure> {
             let accepted = accepted_poses[i].to_array();
             let mut motion = [0.0; 4];
             if has_sensitivities {
-                let s = &sensitivities[i];
+                let s = &sensitivities[i * 4 * n..(i + 1) * 4 * n];
                 for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
                     let d = xc - ac;
                     for r in 0..4 {
@@ -119,10 +148,12 @@ impl ModeTracker {
         let followed: Result<(), ()> = self
             .trial_poses
             .par_iter_mut()
+            .zip(self.trial_points.par_iter_mut())
             .with_min_len(POINTS_PER_TASK)
             .enumerate()
-            .try_for_each(|(i, trial)| {
+            .try_for_each(|(i, (trial, point))| {
                 *trial = follow(i).map_err(|_| ())?;
+                *point = offset_point(trial.position(), offset);
                 Ok(())
             });
         if followed.is_err() {
@@ -138,6 +169,99 @@ impl ModeTracker {
         Ok(())
     }
 
+    /// The measured points of every row under `geometry` (the geometry of the unknowns `x`,
+    /// whose defect columns, if any, `selection` sets on the tracker's parallelograms) into
+    /// `trial_points`, or a failure if some point cannot be followed.
+    pub(crate) fn evaluate_geometry(
+        &mut self,
+        geometry: &Geometry,
+        selection: &ParameterSelection,
+        x: &[f64],
+        joints: &[Joints],
+    ) -> Result<(), EvaluationFailed> {
+        if self.plate.is_none() {
+            return self.evaluate(geometry.kinematics(), x, joints);
+        }
+        self.evaluate_plate(geometry, selection, x, joints)
+    }
+
+    /// [`Self::evaluate_geometry`] with non-perfect parallelograms: the same tracking rules on
+    /// the pose (X, Y, Z, theta), predicted from the state sensitivities, and the reflector as
+    /// the measured point.
+    fn evaluate_plate(
+        &mut self,
+        geometry: &Geometry,
+        selection: &ParameterSelection,
+        x: &[f64],
+        joints: &[Joints],
+    ) -> Result<(), EvaluationFailed> {
+        let Some(plate) = self.plate.as_mut() else {
+            return Err(EvaluationFailed);
+        };
+        let model = plate.model(geometry, selection, x)?;
+        let n = self.accepted_x.len();
+        let h = self.h;
+        let (accepted_x, accepted_poses) = (&self.accepted_x, &self.accepted_poses);
+        let assembly_modes = &self.assembly_modes;
+        let has_sensitivities = self.has_sensitivities;
+        let state_sensitivities = &plate.state_sensitivities;
+        let norm =
+            |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
+        let follow = |i: usize| -> Result<par4_model::PlatePose, RowFailure> {
+            let accepted = accepted_poses[i].to_array();
+            let mut motion = [0.0; 4];
+            if has_sensitivities {
+                let s = &state_sensitivities[i * 7 * n..(i + 1) * 7 * n];
+                for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
+                    let d = xc - ac;
+                    for r in 0..4 {
+                        motion[r] += s[r * n + c] * d;
+                    }
+                }
+            }
+            let predicted = Pose::from_array(std::array::from_fn(|r| accepted[r] + motion[r]));
+            let (found, mode) = model
+                .fkm_with_mode(&joints[i], &predicted)
+                .map_err(RowFailure::Model)?;
+            if Some(mode) != assembly_modes[i] {
+                return Err(RowFailure::AssemblyModeChanged);
+            }
+            let at = found.pose.to_array();
+            let correction = norm(std::array::from_fn(|r| at[r] - predicted.to_array()[r]));
+            let allowed = PREDICTION_SLACK_RATIO * norm(motion) + PREDICTION_SLACK_MM;
+            if !(correction <= allowed) {
+                return Err(RowFailure::BranchJump {
+                    off_mm: correction,
+                    allowed_mm: allowed,
+                });
+            }
+            Ok(found)
+        };
+        let trial_rotations = &mut plate.trial_rotations;
+        let followed: Result<(), ()> = self
+            .trial_poses
+            .par_iter_mut()
+            .zip(self.trial_points.par_iter_mut())
+            .zip(trial_rotations.par_iter_mut())
+            .with_min_len(POINTS_PER_TASK)
+            .enumerate()
+            .try_for_each(|(i, ((trial, point), rotation))| {
+                let found = follow(i).map_err(|_| ())?;
+                *trial = found.pose;
+                *rotation = found.rotation;
+                *point = model.reflector_point(&found);
+                Ok(())
+            });
+        if followed.is_err()
+            && let Some((i, failure)) =
+                (0..joints.len()).find_map(|i| follow(i).err().map(|f| (i, f)))
+        {
+            return self.fail(i, failure);
+        }
+        plate.trial_model = Some(model);
+        Ok(())
+    }
+
     /// Makes the last successful trial the accepted iterate and computes the sensitivities
     /// there.
     pub(crate) fn accept(
@@ -148,15 +272,34 @@ impl ModeTracker {
     ) -> Result<(), EvaluationFailed> {
         std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
         self.trial_poses.copy_from_slice(&self.accepted_poses);
+        std::mem::swap(&mut self.accepted_points, &mut self.trial_points);
+        self.trial_points.copy_from_slice(&self.accepted_points);
         let n = self.accepted_x.len();
         self.accepted_x.copy_from_slice(&x[..n]);
+        if let Some(plate) = self.plate.as_mut() {
+            let model = plate.trial_model.ok_or(EvaluationFailed)?;
+            let computed = plate.accept(
+                &self.accepted_poses,
+                joints,
+                selection,
+                &mut self.sensitivities,
+                model,
+            );
+            return match computed {
+                Ok(()) => {
+                    self.has_sensitivities = true;
+                    Ok(())
+                }
+                Err((i, e)) => self.fail(i, RowFailure::Model(e)),
+            };
+        }
         let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
         let n = selection.len();
         let extended = selection.is_extended();
         let poses = &self.accepted_poses;
         // The paper's selections take dx/dK over K's 29 columns only, as before the extension;
         // a selection with a tilt takes the 33 of the extended vector.
-        let sensitivity = |i: usize, s: &mut [f64; 4 * EXTENDED_PARAMETER_COUNT]| {
+        let sensitivity = |i: usize, s: &mut [f64]| {
             if extended {
                 let mut full = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
                 model.pose_sensitivity_extended_into(&poses[i], &joints[i], &mut full)?;
@@ -174,12 +317,12 @@ impl ModeTracker {
         };
         let computed = self
             .sensitivities
-            .par_iter_mut()
+            .par_chunks_mut(4 * n)
             .with_min_len(POINTS_PER_TASK)
             .enumerate()
             .try_for_each(|(i, s)| sensitivity(i, s).map_err(|_| ()));
         if computed.is_err() {
-            let mut scratch = [0.0; 4 * EXTENDED_PARAMETER_COUNT];
+            let mut scratch = vec![0.0; 4 * n];
             if let Some((i, e)) =
                 (0..joints.len()).find_map(|i| sensitivity(i, &mut scratch).err().map(|e| (i, e)))
             {
@@ -201,8 +344,22 @@ impl ModeTracker {
         self.last_failure.as_ref()
     }
 
-    /// dx/dK of point i at the accepted iterate: rows X, Y, Z, theta of `n` entries each.
-    pub(crate) fn sensitivity(&self, i: usize) -> &[f64; 4 * EXTENDED_PARAMETER_COUNT] {
-        &self.sensitivities[i]
+    /// The derivatives of point i's measured point and theta at the accepted iterate: rows
+    /// x, y, z, theta of `n` entries each (dx/dK on the paper's path).
+    pub(crate) fn sensitivity(&self, i: usize) -> &[f64] {
+        let n4 = 4 * self.accepted_x.len();
+        &self.sensitivities[i * n4..(i + 1) * n4]
     }
+}
+
+/// The reflector's offset from B'_0 when the tracker takes the paper's path: that of a
+/// `[parallelogram]` section (perfect, or the plate path would be taken), else zero.
+fn reflector_offset(nominal: &Geometry) -> [f64; 3] {
+    nominal.parallelogram.map_or([0.0; 3], |p| p.reflector)
+}
+
+/// B'_0 moved by the reflector offset (adding zeros leaves every finite coordinate as it is).
+#[inline(always)]
+fn offset_point(p: [f64; 3], offset: [f64; 3]) -> [f64; 3] {
+    [p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]]
 }

@@ -36,6 +36,7 @@ mod module_graph;
 #[path = "../../../par4-model/tests/mutate/mod.rs"]
 mod mutate;
 mod outliers;
+mod parallelogram;
 mod registration;
 mod repeat_shots;
 mod solver;

@@ -22,7 +22,7 @@ use crate::kinematics::ChainConstants;
 use crate::parallelogram::{DEFECTS_PER_CHAIN, PARALLELOGRAM_PARAMETER_COUNT};
 use crate::scalar::sin_cos;
 use crate::{
-    EXTENDED_PARAMETER_COUNT, FkmOptions, Geometry, Joints, Kinematics, ModelError,
+    AssemblyMode, EXTENDED_PARAMETER_COUNT, FkmOptions, Geometry, Joints, Kinematics, ModelError,
     PARAMETER_COUNT, PARAMETERS_PER_CHAIN, ParallelogramGeometry, Pose,
 };
 
@@ -582,6 +582,18 @@ impl ParallelogramKinematics {
     pub fn fkm_cold(&self, joints: &Joints) -> Result<PlatePose, ModelError> {
         let pose = self.model.fkm_cold(joints)?;
         self.refine(joints, pose)
+    }
+
+    /// [`Self::fkm`] with the assembly mode of the paper's pose it starts from (the defects
+    /// move the pose by much less than the distance between two modes), so that a caller can
+    /// follow each reading on its branch as it does with [`Kinematics::fkm_with_mode`].
+    pub fn fkm_with_mode(
+        &self,
+        joints: &Joints,
+        guess: &Pose,
+    ) -> Result<(PlatePose, AssemblyMode), ModelError> {
+        let (pose, mode) = self.model.fkm_with_mode(joints, guess)?;
+        Ok((self.refine(joints, pose)?, mode))
     }
 
     fn refine(&self, joints: &Joints, pose: Pose) -> Result<PlatePose, ModelError> {
