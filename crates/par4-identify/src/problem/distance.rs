@@ -206,42 +206,24 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         // row-major buffer and then written column by column, because faer stores columns
         // contiguously: writing across a row of a 7140-row Jacobian would touch n cache lines
         // per residual.
-        let mut rows = [[0.0; SELECTABLE_PARAMETER_COUNT]; PAIRS_PER_BLOCK];
-        for (block, (pairs, directions)) in self
-            .pairs
-            .chunks(PAIRS_PER_BLOCK)
-            .zip(self.directions.chunks(PAIRS_PER_BLOCK))
-            .enumerate()
-        {
-            for ((row, &(a, b)), u) in rows.iter_mut().zip(pairs).zip(directions) {
-                let (sa, sb) = (self.tracker.sensitivity(a), self.tracker.sensitivity(b));
-                let (xa, rest) = sa.split_at(n);
-                let (ya, za) = rest.split_at(n);
-                let (xb, rest) = sb.split_at(n);
-                let (yb, zb) = rest.split_at(n);
-                let differences = xa
-                    .iter()
-                    .zip(xb)
-                    .zip(ya.iter().zip(yb))
-                    .zip(za.iter().zip(zb));
-                for (entry, (((xa, xb), (ya, yb)), (za, zb))) in
-                    row[..n].iter_mut().zip(differences)
-                {
-                    *entry = u[0] * (xa - xb) + u[1] * (ya - yb) + u[2] * (za - zb);
-                }
-            }
-            let start = block * PAIRS_PER_BLOCK;
-            for c in 0..n {
-                let column = jacobian
-                    .as_mut()
-                    .col_mut(c)
-                    .try_as_col_major_mut()
-                    .ok_or(EvaluationFailed)?
-                    .as_slice_mut();
-                for (entry, row) in column[start..start + pairs.len()].iter_mut().zip(&rows) {
-                    *entry = row[c];
-                }
-            }
+        // The paper's selections and the tilts fit the buffer of the extended vector, as
+        // before the defects; a selection with defects takes the wider one.
+        if n <= EXTENDED_PARAMETER_COUNT {
+            write_rows::<EXTENDED_PARAMETER_COUNT>(
+                self.pairs,
+                &self.directions,
+                &self.tracker,
+                n,
+                jacobian.as_mut(),
+            )?;
+        } else {
+            write_rows::<SELECTABLE_PARAMETER_COUNT>(
+                self.pairs,
+                &self.directions,
+                &self.tracker,
+                n,
+                jacobian.as_mut(),
+            )?;
         }
         // Copying a large Jacobian (all pairs: 7140 x 22) into the memo at every iteration
         // costs more than the two recomputations it would save.
@@ -251,6 +233,52 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
         }
         Ok(())
     }
+}
+
+/// The Jacobian rows u^T (dp_a/dK - dp_b/dK) of every pair into `jacobian`, through a
+/// row-major buffer of `PAIRS_PER_BLOCK` rows of `W` >= n entries on the stack.
+fn write_rows<const W: usize>(
+    all_pairs: &[(usize, usize)],
+    all_directions: &[[f64; 3]],
+    tracker: &ModeTracker,
+    n: usize,
+    mut jacobian: MatMut<'_, f64>,
+) -> Result<(), EvaluationFailed> {
+    let mut rows = [[0.0; W]; PAIRS_PER_BLOCK];
+    for (block, (pairs, directions)) in all_pairs
+        .chunks(PAIRS_PER_BLOCK)
+        .zip(all_directions.chunks(PAIRS_PER_BLOCK))
+        .enumerate()
+    {
+        for ((row, &(a, b)), u) in rows.iter_mut().zip(pairs).zip(directions) {
+            let (sa, sb) = (tracker.sensitivity(a), tracker.sensitivity(b));
+            let (xa, rest) = sa.split_at(n);
+            let (ya, za) = rest.split_at(n);
+            let (xb, rest) = sb.split_at(n);
+            let (yb, zb) = rest.split_at(n);
+            let differences = xa
+                .iter()
+                .zip(xb)
+                .zip(ya.iter().zip(yb))
+                .zip(za.iter().zip(zb));
+            for (entry, (((xa, xb), (ya, yb)), (za, zb))) in row[..n].iter_mut().zip(differences) {
+                *entry = u[0] * (xa - xb) + u[1] * (ya - yb) + u[2] * (za - zb);
+            }
+        }
+        let start = block * PAIRS_PER_BLOCK;
+        for c in 0..n {
+            let column = jacobian
+                .as_mut()
+                .col_mut(c)
+                .try_as_col_major_mut()
+                .ok_or(EvaluationFailed)?
+                .as_slice_mut();
+            for (entry, row) in column[start..start + pairs.len()].iter_mut().zip(&rows) {
+                *entry = row[c];
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The point-noise coupling of this problem, proven here rather than in `point_noise` so that
