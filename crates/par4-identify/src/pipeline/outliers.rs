@@ -45,7 +45,7 @@ use super::result::{
 };
 use crate::campaign::{SubCampaign, point_distance};
 use crate::error::FlaggedShot;
-use crate::{Campaign, IdentifyError, RigidTransform, Stage, register_points};
+use crate::{Campaign, IdentifyError, Loss, RigidTransform, Stage, register_points};
 
 /// The median of chi-square with 3 degrees of freedom: the median squared offset of clean
 /// shots is this many times the per-coordinate noise variance.
@@ -67,6 +67,16 @@ const SCALE_FLOOR_MM: f64 = 1e-4;
 /// Fewer shots than this are not tested: the median of a handful is no noise estimate.
 const MIN_TESTED_SHOTS: usize = 8;
 
+/// A shot in at most this many distances is also judged with its distances deleted from the
+/// fit (see [`Deletion`]): with the paper's consecutive pairs every shot is in one. A shot in
+/// more distances is seen by the others through all of them and cannot bend the geometry
+/// alone; the deletion of many rows would cost a solve of their size per shot.
+const MAX_DELETED_PAIRS: usize = 4;
+
+/// A deletion whose rows carry more than this share of the information in some direction
+/// (1 - leverage below 1e-6) leaves the geometry undetermined there: not judged by it.
+const MIN_DELETION_RESIDUAL_VARIANCE: f64 = 1e-6;
+
 /// The statistic and offset of every row, and the scale they are judged by.
 struct Evidence {
     statistic: Vec<f64>,
@@ -84,12 +94,21 @@ pub(crate) struct Leverage<'a> {
     columns: Vec<usize>,
     covariance: Vec<f64>,
     residual_variance: f64,
+    /// The distances of the fit (campaign rows) and the loss it minimised; empty for the
+    /// other formulations.
+    pairs: Vec<(usize, usize)>,
+    loss: Loss,
 }
 
 impl<'a> Leverage<'a> {
     /// The leverage of `result`'s estimates, or None when their covariance is not known (a
     /// rank-deficient selection, a fit without residual degrees of freedom).
-    fn of(result: &Identified, joints: &'a [Joints], formulation: Formulation) -> Option<Self> {
+    fn of(
+        result: &Identified,
+        joints: &'a [Joints],
+        formulation: Formulation,
+        loss: Loss,
+    ) -> Option<Self> {
         let id = &result.identification;
         let sigma = id.uncertainty.sigma.filter(|s| s.is_finite() && *s > 0.0)?;
         let columns: Vec<usize> = id.selection.indices().to_vec();
@@ -114,6 +133,11 @@ impl<'a> Leverage<'a> {
                 Formulation::Distances => 2.0,
                 Formulation::Positions | Formulation::Ikm => 1.0,
             },
+            pairs: match formulation {
+                Formulation::Distances => id.pairs.clone(),
+                Formulation::Positions | Formulation::Ikm => Vec::new(),
+            },
+            loss,
         })
     }
 
@@ -156,7 +180,7 @@ impl<'a> Leverage<'a> {
     /// others). Without the projection the geometry directions that move every point
     /// rigidly, which distances cannot see and the registration takes out anyway, would
     /// count as uncertainty of every offset and inflate the statistic's denominator.
-    fn spreads(&self, poses: &[Pose], inliers: &[usize]) -> Vec<Matrix3<f64>> {
+    fn spreads(&self, poses: &[Pose], inliers: &[usize]) -> Spreads {
         let n = self.columns.len();
         let rows = poses.len();
         let mut s = vec![0.0; rows * 3 * n];
@@ -186,7 +210,11 @@ impl<'a> Leverage<'a> {
             coupling += g.transpose() * sk;
         }
         let Some(normal_inverse) = normal.try_inverse() else {
-            return vec![Matrix3::zeros(); rows];
+            return Spreads {
+                spread: vec![Matrix3::zeros(); rows],
+                unabsorbed: Vec::new(),
+                sensitivity: s,
+            };
         };
         let absorbed = normal_inverse * coupling;
         let covariance = DMatrix::from_row_slice(n, n, &self.covariance);
@@ -194,7 +222,8 @@ impl<'a> Leverage<'a> {
         for &k in inliers {
             in_registration[k] = true;
         }
-        (0..rows)
+        let mut unabsorbed_all = vec![0.0; rows * 3 * n];
+        let spread = (0..rows)
             .map(|k| {
                 if !poses[k].x.is_finite() {
                     return Matrix3::zeros();
@@ -202,15 +231,171 @@ impl<'a> Leverage<'a> {
                 let g = rigid(k);
                 let unabsorbed =
                     DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]) - g * &absorbed;
+                for a in 0..3 {
+                    for i in 0..n {
+                        unabsorbed_all[k * 3 * n + a * n + i] = unabsorbed[(a, i)];
+                    }
+                }
                 let spread = &unabsorbed * &covariance * unabsorbed.transpose();
                 let registration = g * normal_inverse * g.transpose();
                 let sign = if in_registration[k] { -1.0 } else { 1.0 };
                 Matrix3::from_fn(|a, b| spread[(a, b)]) * self.residual_variance
                     + registration * sign
             })
-            .collect()
+            .collect();
+        Spreads {
+            spread,
+            unabsorbed: unabsorbed_all,
+            sensitivity: s,
+        }
     }
 }
+
+/// What [`Leverage::spreads`] found: per row the covariance of its offset (per unit noise
+/// variance), and, row after row (3 x n each, row-major), dp/dK at its pose and the part of it
+/// that the registration does not absorb (empty when the registration is degenerate).
+struct Spreads {
+    spread: Vec<Matrix3<f64>>,
+    unabsorbed: Vec<f64>,
+    sensitivity: Vec<f64>,
+}
+
+/// The statistic of a shot with its own distances deleted from the fit, to first order: the
+/// externally studentised form of the test, for the shots in few distances.
+///
+/// With the paper's disjoint pairs the geometry is weakly determined in directions that move
+/// some poses by ten to thirty times the noise, and the one distance of a bad shot can bend
+/// it there until that distance fits: the bad shot's own offset shrinks (run 99 of the
+/// robustness study at 3 %: a shot 2.94 mm off showed 0.66 mm), every other offset grows by
+/// the bend, the robust noise estimate with them (0.09 mm against 0.0087 mm), and no shot
+/// fails. Its pair's residual cannot say which of its two shots is bad; only each shot's own
+/// position can, at a geometry the pair did not bend. So for each shot k in at most
+/// [`MAX_DELETED_PAIRS`] distances D: the geometry without D is x + dx, dx = C J_D^T (I - J_D
+/// C J_D^T)^-1 r_D (the exact deletion of rows from a linear least-squares fit, C = (J^T
+/// J)^-1 per unit variance, J_D and r_D the rows and residuals of D weighted by the loss's
+/// IRLS weights rho'), every offset moves by S~ dx, the noise is estimated again from the
+/// moved offsets of the other shots, and k is judged as a prediction of the fit without D,
+/// its covariance C + C J_D^T (I - J_D C J_D^T)^-1 J_D C. Deleting the distance of a bad
+/// shot unbends the geometry: the noise estimate falls back to the tracker's, the bad shot
+/// stands at its gross error, and its good partner (the same deletion) at its noise.
+/// Deleting the distance of a good shot changes little: its statistic is then that of the
+/// shot in the fit, as on clean data.
+struct Deletion<'l, 'a> {
+    leverage: &'l Leverage<'a>,
+    spreads: &'l Spreads,
+}
+
+impl Deletion<'_, '_> {
+    /// Per row, the deleted statistic (NaN where it is not computed: rows out of `in_fit`,
+    /// in no distance or more than [`MAX_DELETED_PAIRS`], or whose deletion leaves the
+    /// geometry undetermined). `offsets` are the robot-frame offsets e_k, `factors` the
+    /// Cholesky factors of each row's I + spread.
+    fn statistics(
+        &self,
+        poses: &[Pose],
+        points: &[[f64; 3]],
+        offsets: &[Vector3<f64>],
+        factors: &[Option<nalgebra::Cholesky<f64, nalgebra::U3>>],
+        in_fit: &[bool],
+    ) -> Vec<f64> {
+        let rows = poses.len();
+        let mut out = vec![f64::NAN; rows];
+        let leverage = self.leverage;
+        let n = leverage.columns.len();
+        if self.spreads.unabsorbed.is_empty() || leverage.pairs.is_empty() {
+            return out;
+        }
+        let mut pairs_of: Vec<Vec<usize>> = vec![Vec::new(); rows];
+        for (i, &(a, b)) in leverage.pairs.iter().enumerate() {
+            if a < rows && b < rows && in_fit[a] && in_fit[b] {
+                pairs_of[a].push(i);
+                pairs_of[b].push(i);
+            }
+        }
+        let covariance = DMatrix::from_row_slice(n, n, &leverage.covariance);
+        let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
+        let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
+        let fit: Vec<usize> = (0..rows).filter(|&k| in_fit[k]).collect();
+        let mut moved = vec![0.0; fit.len()];
+        let mut dx = vec![0.0; n];
+        for k in 0..rows {
+            let deleted = &pairs_of[k];
+            if !in_fit[k] || deleted.is_empty() || deleted.len() > MAX_DELETED_PAIRS {
+                continue;
+            }
+            let m = deleted.len();
+            // The weighted rows and residuals of the deleted distances.
+            let mut rows_d = DMatrix::<f64>::zeros(m, n);
+            let mut residual_d = nalgebra::DVector::<f64>::zeros(m);
+            for (j, &i) in deleted.iter().enumerate() {
+                let (a, b) = leverage.pairs[i];
+                let pa = Vector3::from(poses[a].position());
+                let pb = Vector3::from(poses[b].position());
+                let model = (pa - pb).norm();
+                let measured = point_distance(points[a], points[b]);
+                if !(model > 0.0) {
+                    continue;
+                }
+                let u = (pa - pb) / model;
+                let r = model - measured;
+                let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
+                let (sa, sb) = (sensitivity(a), sensitivity(b));
+                for c in 0..n {
+                    let d: f64 = (0..3).map(|x| u[x] * (sa[x * n + c] - sb[x * n + c])).sum();
+                    rows_d[(j, c)] = weight * d;
+                }
+                residual_d[j] = weight * r;
+            }
+            let spread_d = &covariance * rows_d.transpose(); // n x m
+            let information = nalgebra::DMatrix::<f64>::identity(m, m) - &rows_d * &spread_d;
+            let Some(factor) = information.clone().cholesky() else {
+                continue;
+            };
+            if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
+                continue;
+            }
+            let step = &spread_d * factor.solve(&residual_d);
+            dx.copy_from_slice(step.as_slice());
+            // The noise again, from the other shots' offsets at the deleted geometry.
+            let mut count = 0;
+            for &l in &fit {
+                if l == k {
+                    continue;
+                }
+                let Some(f) = factors[l].as_ref() else {
+                    continue;
+                };
+                let e = moved_offset(offsets[l], unabsorbed(l), &dx);
+                moved[count] = e.dot(&f.solve(&e)).sqrt();
+                count += 1;
+            }
+            if count < MIN_TESTED_SHOTS {
+                continue;
+            }
+            let scale = robust_scale_in_place(&mut moved[..count]);
+            // Shot k as a prediction of the fit without its distances.
+            let e = moved_offset(offsets[k], unabsorbed(k), &dx);
+            let s_k = DMatrix::from_row_slice(3, n, unabsorbed(k));
+            let through = &s_k * &spread_d; // 3 x m
+            let added = &through * factor.solve(&through.transpose());
+            let v = Matrix3::identity()
+                + self.spreads.spread[k]
+                + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
+            if let Some(f) = v.cholesky() {
+                out[k] = e.dot(&f.solve(&e)).sqrt() / scale;
+            }
+        }
+        out
+    }
+}
+
+/// The robot-frame offset e + S~ dx of a shot whose model point moves with the geometry.
+fn moved_offset(e: Vector3<f64>, unabsorbed: &[f64], dx: &[f64]) -> Vector3<f64> {
+    let n = dx.len();
+    Vector3::from_fn(|a, _| e[a] + (0..n).map(|i| unabsorbed[a * n + i] * dx[i]).sum::<f64>())
+}
+
+impl Leverage<'_> {}
 
 /// The outlier statistic of every row with a finite pose: registration and scale come from
 /// the rows with `in_fit` set, the offsets of the others are measured against them. None when
@@ -264,7 +449,10 @@ fn evidence(
     // large. The geometry error a bad shot causes lies in those same poorly determined
     // directions, so this also discounts what it does to the good shots.
     let spreads = leverage.map(|l| l.spreads(poses, &inliers));
-    let normalised: Vec<f64> = (0..poses.len())
+    let rows = poses.len();
+    let mut offsets = vec![Vector3::zeros(); rows];
+    let mut factors = vec![None; rows];
+    let normalised: Vec<f64> = (0..rows)
         .map(|k| {
             let Some(spreads) = spreads.as_ref().filter(|_| offset_mm[k].is_finite()) else {
                 return offset_mm[k];
@@ -272,9 +460,14 @@ fn evidence(
             let seen = transform.apply(poses[k].position());
             let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
             let e_robot = transform.rotation.transpose() * e;
-            let v = Matrix3::identity() + spreads[k];
+            offsets[k] = e_robot;
+            let v = Matrix3::identity() + spreads.spread[k];
             match v.cholesky() {
-                Some(factor) => e_robot.dot(&factor.solve(&e_robot)).sqrt(),
+                Some(factor) => {
+                    let d = e_robot.dot(&factor.solve(&e_robot)).sqrt();
+                    factors[k] = Some(factor);
+                    d
+                }
                 None => offset_mm[k],
             }
         })
@@ -285,7 +478,18 @@ fn evidence(
     } else {
         scale_mm
     };
-    let statistic = normalised.iter().map(|d| d / scale_mm).collect();
+    let mut statistic: Vec<f64> = normalised.iter().map(|d| d / scale_mm).collect();
+    if let (Some(leverage), Some(spreads)) = (leverage, spreads.as_ref()) {
+        let deleted =
+            Deletion { leverage, spreads }.statistics(poses, points, &offsets, &factors, in_fit);
+        // A shot in few distances is judged as a prediction of the fit without them: the
+        // externally studentised statistic, chi(3)-like on clean data like the other.
+        for (t, d) in statistic.iter_mut().zip(deleted) {
+            if d.is_finite() {
+                *t = d;
+            }
+        }
+    }
     Some(Evidence {
         statistic,
         offset_mm,
@@ -296,10 +500,17 @@ fn evidence(
 /// The per-coordinate noise of 3-D offsets, from their median square (robust to up to half
 /// of them being gross), at least [`SCALE_FLOOR_MM`].
 fn robust_scale(offsets: &[f64]) -> f64 {
-    let mut squares: Vec<f64> = offsets.iter().map(|d| d * d).collect();
-    let middle = squares.len() / 2;
-    let (_, median, _) = squares.select_nth_unstable_by(middle, f64::total_cmp);
-    (*median / CHI_SQUARE_3_MEDIAN).sqrt().max(SCALE_FLOOR_MM)
+    let mut values = offsets.to_vec();
+    robust_scale_in_place(&mut values)
+}
+
+/// [`robust_scale`] reordering `offsets` in place (no allocation).
+fn robust_scale_in_place(offsets: &mut [f64]) -> f64 {
+    let middle = offsets.len() / 2;
+    let (_, median, _) = offsets.select_nth_unstable_by(middle, |a, b| a.abs().total_cmp(&b.abs()));
+    (*median * *median / CHI_SQUARE_3_MEDIAN)
+        .sqrt()
+        .max(SCALE_FLOOR_MM)
 }
 
 /// Rows that the result does not fit whatever the test says: left out for a numerical
@@ -365,7 +576,12 @@ pub(crate) fn test_shots(
     loop {
         let current = resolved.as_ref().unwrap_or(&first);
         let in_fit = fitted(current, &left_out);
-        let leverage = Leverage::of(current, campaign.joints(), options.formulation);
+        let leverage = Leverage::of(
+            current,
+            campaign.joints(),
+            options.formulation,
+            options.solver.loss,
+        );
         let Some(ev) = evidence(
             campaign.points(),
             &current.identification.poses,
@@ -586,7 +802,12 @@ fn record(
     let ev = match settled {
         Some(ev) => ev,
         None => {
-            let leverage = Leverage::of(result, campaign.joints(), options.formulation);
+            let leverage = Leverage::of(
+                result,
+                campaign.joints(),
+                options.formulation,
+                options.solver.loss,
+            );
             let Some(ev) = evidence(campaign.points(), &poses, &in_fit, leverage.as_ref()) else {
                 return;
             };
