@@ -72,10 +72,12 @@ fn main() {
             }
             let test = id.shot_test.as_ref();
             let mut out = format!(
-                "run {run}: {} bad, missed {missed:?}, good left out {good:?}, worst length error {:.4} mm, scale {:.4} mm\n",
+                "run {run}: {} bad, missed {missed:?}, good left out {good:?}, worst length error {:.4} mm, scale {:.4} mm, {} after {} iterations\n",
                 c.bad_shots.len(),
                 detail.record.max_linear_error_mm,
-                test.map_or(f64::NAN, |t| t.scale_mm)
+                test.map_or(f64::NAN, |t| t.scale_mm),
+                detail.record.termination,
+                detail.record.iterations,
             );
             let mut shown: Vec<usize> = c.bad_shots.iter().chain(&good).copied().collect();
             shown.sort_unstable();

@@ -638,15 +638,23 @@ pub(crate) fn test_shots(
             settled = found.is_empty().then_some(ev);
             break;
         };
-        if test.handling == OutlierHandling::Report
-            || !current.identification.report.termination.converged()
-        {
+        let converged = current.identification.report.termination.converged();
+        if test.handling == OutlierHandling::Report {
             settled = found.is_empty().then_some(ev);
             break;
         }
         if found.len() >= cap {
+            // A fit that did not converge is reported as such, not as bad data.
+            if !converged {
+                break;
+            }
             return Err(too_many(campaign, &found, &ev, &in_fit, shots, cap, test));
         }
+        // A fit that did not converge still tells its worst shot: a robust loss's fit can
+        // crawl for its whole iteration budget with many bad shots down-weighted but in it
+        // (Huber with 10 % bad shots and consecutive pairs: 200 iterations), and the solve
+        // from it without them converges. Its statistics are robust to the rest of its
+        // error (registration and noise estimate from the bulk of the shots).
         left_out[worst] = true;
         found.push((worst, ev.statistic[worst], ev.offset_mm[worst]));
         let before_by_pair = before_by_pair.get_or_insert_with(|| {
