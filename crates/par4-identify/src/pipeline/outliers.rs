@@ -315,9 +315,36 @@ impl Deletion<'_, '_> {
         let covariance = DMatrix::from_row_slice(n, n, &leverage.covariance);
         let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
         let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
-        let fit: Vec<usize> = (0..rows).filter(|&k| in_fit[k]).collect();
+        let fit: Vec<usize> = (0..rows)
+            .filter(|&k| in_fit[k] && factors[k].is_some())
+            .collect();
+        // Each offset and its motion with the geometry, whitened by its covariance once
+        // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
+        // then |L^-1 e + L^-1 S~ dx|, n multiply-adds per coordinate.
+        let mut whitened = vec![Vector3::zeros(); rows];
+        let mut whitened_motion = vec![0.0; rows * 3 * n];
+        for &l in &fit {
+            let Some(f) = factors[l].as_ref() else {
+                continue;
+            };
+            let lower = f.l();
+            whitened[l] = lower
+                .solve_lower_triangular(&offsets[l])
+                .unwrap_or_default();
+            let motion = DMatrix::from_row_slice(3, n, unabsorbed(l));
+            for i in 0..n {
+                let column = Vector3::new(motion[(0, i)], motion[(1, i)], motion[(2, i)]);
+                let w = lower.solve_lower_triangular(&column).unwrap_or_default();
+                for a in 0..3 {
+                    whitened_motion[l * 3 * n + a * n + i] = w[a];
+                }
+            }
+        }
         let mut moved = vec![0.0; fit.len()];
         let mut dx = vec![0.0; n];
+        // The two shots of a disjoint pair delete the same distance: the deleted geometry and
+        // its noise estimate are computed once for both.
+        let mut last: Option<(Vec<usize>, f64)> = None;
         for k in 0..rows {
             let deleted = &pairs_of[k];
             if !in_fit[k] || deleted.is_empty() || deleted.len() > MAX_DELETED_PAIRS {
@@ -356,23 +383,31 @@ impl Deletion<'_, '_> {
             }
             let step = &spread_d * factor.solve(&residual_d);
             dx.copy_from_slice(step.as_slice());
-            // The noise again, from the other shots' offsets at the deleted geometry.
-            let mut count = 0;
-            for &l in &fit {
-                if l == k {
-                    continue;
+            // The noise again, from the offsets at the deleted geometry of the shots outside
+            // the deleted distances.
+            let scale = match &last {
+                Some((set, scale)) if set == deleted => *scale,
+                _ => {
+                    let mut count = 0;
+                    for &l in &fit {
+                        if deleted.iter().any(|&i| {
+                            let (a, b) = leverage.pairs[i];
+                            a == l || b == l
+                        }) {
+                            continue;
+                        }
+                        let motion = &whitened_motion[l * 3 * n..(l + 1) * 3 * n];
+                        moved[count] = moved_offset(whitened[l], motion, &dx).norm();
+                        count += 1;
+                    }
+                    if count < MIN_TESTED_SHOTS {
+                        continue;
+                    }
+                    let scale = robust_scale_in_place(&mut moved[..count]);
+                    last = Some((deleted.clone(), scale));
+                    scale
                 }
-                let Some(f) = factors[l].as_ref() else {
-                    continue;
-                };
-                let e = moved_offset(offsets[l], unabsorbed(l), &dx);
-                moved[count] = e.dot(&f.solve(&e)).sqrt();
-                count += 1;
-            }
-            if count < MIN_TESTED_SHOTS {
-                continue;
-            }
-            let scale = robust_scale_in_place(&mut moved[..count]);
+            };
             // Shot k as a prediction of the fit without its distances.
             let e = moved_offset(offsets[k], unabsorbed(k), &dx);
             let s_k = DMatrix::from_row_slice(3, n, unabsorbed(k));
