@@ -518,9 +518,14 @@ fn evidence(
         let deleted =
             Deletion { leverage, spreads }.statistics(poses, points, &offsets, &factors, in_fit);
         // A shot in few distances is judged as a prediction of the fit without them: the
-        // externally studentised statistic, chi(3)-like on clean data like the other.
+        // externally studentised statistic, chi(3)-like on clean data like the other. After
+        // a robust fit, which has already down-weighted a bad shot's distance instead of
+        // bending the geometry to it, the statistic in the fit sees some bad shots that the
+        // deletion (whose prediction covariance grows with the information removed) does
+        // not: the larger of the two is taken there.
+        let robust = !leverage.loss.is_squared();
         for (t, d) in statistic.iter_mut().zip(deleted) {
-            if d.is_finite() {
+            if d.is_finite() && (!robust || d > *t) {
                 *t = d;
             }
         }
