@@ -62,7 +62,12 @@ fn without_bad_shots(config: &SimulationConfig, detail: &RunDetail) -> Identific
 /// one, and the worst parameter errors within `factor` times (or `slack` = (mm, deg) more
 /// than) those without the bad shots.
 fn check_runs(config: &SimulationConfig, runs: usize, factor: f64, slack: (f64, f64)) {
-    for run in 0..runs {
+    check_listed_runs(config, &(0..runs).collect::<Vec<_>>(), factor, slack);
+}
+
+/// [`check_runs`] on the listed runs.
+fn check_listed_runs(config: &SimulationConfig, runs: &[usize], factor: f64, slack: (f64, f64)) {
+    for &run in runs {
         let detail = simulate_run(config, run).unwrap();
         let bad = &detail.campaign.bad_shots;
         let result = &detail.identification;
@@ -102,6 +107,24 @@ fn four_bad_shots_of_120_consecutive_pairs() {
         1.5,
         (0.01, 0.001),
     );
+}
+
+/// The runs of the robustness study (`docs/robustness.md`, seed 1, consecutive pairs) in which
+/// the statistic without the deletion of a shot's distances kept a bad shot that its distance
+/// had bent the geometry to (3 %: runs 99 and 183), or left several good shots out beside it
+/// (5 %: runs 107 and 129, six and three good shots).
+#[test]
+fn a_bad_shot_that_bends_the_geometry_to_its_distance_is_named_with_consecutive_pairs() {
+    for (percent, runs) in [(3.0, [99, 183]), (5.0, [107, 129])] {
+        let mut config = config(120, PairMode::Consecutive, 0, 1);
+        config.scenario.noise.outlier_fraction = percent / 100.0;
+        if percent == 3.0 {
+            // The campaign of the case of docs/robustness.md: row 69 is the shot 2.94 mm off.
+            let detail = simulate_run(&config, 99).unwrap();
+            assert_eq!(detail.campaign.bad_shots, [69, 75, 86, 106]);
+        }
+        check_listed_runs(&config, &runs, 1.5, (0.01, 0.001));
+    }
 }
 
 #[test]
