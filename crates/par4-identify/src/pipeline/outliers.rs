@@ -24,6 +24,12 @@
 //! the shots of little leverage were judged against too small a noise: a tail heavier than
 //! chi(3) and false alarms with consecutive pairs.
 //!
+//! A shot in few distances (one, with the paper's consecutive pairs) is judged as a
+//! prediction of the fit without them ([`Deletion`]): its one distance can bend the weakly
+//! determined directions of the geometry until it fits, which shrinks its own offset and
+//! inflates every other and the noise estimate, and only the shot's position at a geometry
+//! its pair did not bend says which of the two shots is bad.
+//!
 //! Only the worst failing shot is left out at a time: a bad shot bends the geometry, which
 //! can push good shots over the threshold (swamping) until it is gone, and the solve
 //! without it may bring out another that it hid (masking). A good shot can still have been
