@@ -158,14 +158,14 @@ impl<'a> DistanceProblem<'a> {
                 }
             })
             .collect();
-        // C_a = sum_k G_k,a^T J_k, per point a three rows of n (row-major, stride
-        // EXTENDED_PARAMETER_COUNT). The rows of J are gathered a block of pairs at a time from
-        // its columns (as `jacobian` writes them), so that every update is a contiguous run of
-        // n entries.
-        const STRIDE: usize = EXTENDED_PARAMETER_COUNT;
+        // C_a = sum_k G_k,a^T J_k, per point a three rows of n (row-major). The rows of J are
+        // gathered a block of pairs at a time from its columns (as `jacobian` writes them), so
+        // that every update is a contiguous run of n entries. Once per solve, so on the heap:
+        // n is up to the selectable count with the defects.
+        let stride = n.max(1);
         let rows = 3 * self.points.len();
-        let mut c = vec![0.0; rows * STRIDE];
-        let mut block_rows = [[0.0; STRIDE]; PAIRS_PER_BLOCK];
+        let mut c = vec![0.0; rows * stride];
+        let mut block_buffer = vec![0.0; PAIRS_PER_BLOCK * stride];
         for (block, (pairs, directions)) in self
             .pairs
             .chunks(PAIRS_PER_BLOCK)
@@ -175,18 +175,21 @@ impl<'a> DistanceProblem<'a> {
             let start = block * PAIRS_PER_BLOCK;
             for j in 0..n {
                 let column = jacobian.col(j).subrows(start, pairs.len());
-                for (row, &value) in block_rows.iter_mut().zip(column.iter()) {
+                for (row, &value) in block_buffer.chunks_exact_mut(stride).zip(column.iter()) {
                     row[j] = value;
                 }
             }
-            for ((&(a, b), w), row) in pairs.iter().zip(directions).zip(&block_rows) {
-                let row = &row[..n];
+            for ((&(a, b), w), row) in pairs
+                .iter()
+                .zip(directions)
+                .zip(block_buffer.chunks_exact(stride))
+            {
                 for (r, &wr) in w.iter().enumerate() {
-                    let at_a = (3 * a + r) * STRIDE;
+                    let at_a = (3 * a + r) * stride;
                     for (entry, &v) in c[at_a..at_a + n].iter_mut().zip(row) {
                         *entry += wr * v;
                     }
-                    let at_b = (3 * b + r) * STRIDE;
+                    let at_b = (3 * b + r) * stride;
                     for (entry, &v) in c[at_b..at_b + n].iter_mut().zip(row) {
                         *entry -= wr * v;
                     }
@@ -194,7 +197,7 @@ impl<'a> DistanceProblem<'a> {
             }
         }
         // J^T G G^T J = C^T C = sum_a C_a^T C_a: the lower triangle by one product, mirrored.
-        let c = MatRef::from_row_major_slice_with_stride(&c, rows, n, STRIDE);
+        let c = MatRef::from_row_major_slice_with_stride(&c, rows, n, stride);
         let mut lower = Mat::<f64>::zeros(n, n);
         faer::linalg::matmul::triangular::matmul(
             lower.as_mut(),
