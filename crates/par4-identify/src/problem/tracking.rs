@@ -113,20 +113,13 @@ impl ModeTracker {
         let (sensitivities, assembly_modes) = (&self.sensitivities, &self.assembly_modes);
         let has_sensitivities = self.has_sensitivities;
         let offset = self.offset;
-        let norm =
-            |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
         let follow = |i: usize| -> Result<Pose, RowFailure> {
+            let motion = if has_sensitivities {
+                predicted_motion(&sensitivities[i * 4 * n..(i + 1) * 4 * n], x, accepted_x)
+            } else {
+                [0.0; 4]
+            };
             let accepted = accepted_poses[i].to_array();
-            let mut motion = [0.0; 4];
-            if has_sensitivities {
-                let s = &sensitivities[i * 4 * n..(i + 1) * 4 * n];
-                for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
-                    let d = xc - ac;
-                    for r in 0..4 {
-                        motion[r] += s[r * n + c] * d;
-                    }
-                }
-            }
             let predicted = Pose::from_array(std::array::from_fn(|r| accepted[r] + motion[r]));
             let (pose, mode) = model
                 .fkm_with_mode(&joints[i], &predicted)
@@ -134,15 +127,7 @@ impl ModeTracker {
             if Some(mode) != assembly_modes[i] {
                 return Err(RowFailure::AssemblyModeChanged);
             }
-            let found = pose.to_array();
-            let correction = norm(std::array::from_fn(|r| found[r] - predicted.to_array()[r]));
-            let allowed = PREDICTION_SLACK_RATIO * norm(motion) + PREDICTION_SLACK_MM;
-            if !(correction <= allowed) {
-                return Err(RowFailure::BranchJump {
-                    off_mm: correction,
-                    allowed_mm: allowed,
-                });
-            }
+            no_branch_jump(&pose, &predicted, motion, h)?;
             Ok(pose)
         };
         let followed: Result<(), ()> = self
@@ -205,20 +190,17 @@ impl ModeTracker {
         let assembly_modes = &self.assembly_modes;
         let has_sensitivities = self.has_sensitivities;
         let state_sensitivities = &plate.state_sensitivities;
-        let norm =
-            |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
         let follow = |i: usize| -> Result<par4_model::PlatePose, RowFailure> {
+            let motion = if has_sensitivities {
+                predicted_motion(
+                    &state_sensitivities[i * 7 * n..(i + 1) * 7 * n],
+                    x,
+                    accepted_x,
+                )
+            } else {
+                [0.0; 4]
+            };
             let accepted = accepted_poses[i].to_array();
-            let mut motion = [0.0; 4];
-            if has_sensitivities {
-                let s = &state_sensitivities[i * 7 * n..(i + 1) * 7 * n];
-                for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
-                    let d = xc - ac;
-                    for r in 0..4 {
-                        motion[r] += s[r * n + c] * d;
-                    }
-                }
-            }
             let predicted = Pose::from_array(std::array::from_fn(|r| accepted[r] + motion[r]));
             let (found, mode) = model
                 .fkm_with_mode(&joints[i], &predicted)
@@ -226,15 +208,7 @@ impl ModeTracker {
             if Some(mode) != assembly_modes[i] {
                 return Err(RowFailure::AssemblyModeChanged);
             }
-            let at = found.pose.to_array();
-            let correction = norm(std::array::from_fn(|r| at[r] - predicted.to_array()[r]));
-            let allowed = PREDICTION_SLACK_RATIO * norm(motion) + PREDICTION_SLACK_MM;
-            if !(correction <= allowed) {
-                return Err(RowFailure::BranchJump {
-                    off_mm: correction,
-                    allowed_mm: allowed,
-                });
-            }
+            no_branch_jump(&found.pose, &predicted, motion, h)?;
             Ok(found)
         };
         let trial_rotations = &mut plate.trial_rotations;
@@ -362,4 +336,40 @@ fn reflector_offset(nominal: &Geometry) -> [f64; 3] {
 #[inline(always)]
 fn offset_point(p: [f64; 3], offset: [f64; 3]) -> [f64; 3] {
     [p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]]
+}
+
+/// The first-order motion dx = (dx/dK) (x - x_accepted) of a row's pose (X, Y, Z, theta), from
+/// its sensitivity rows (row-major, n = x.len() columns; rows past the fourth are ignored).
+fn predicted_motion(sensitivity: &[f64], x: &[f64], accepted_x: &[f64]) -> [f64; 4] {
+    let n = x.len();
+    let mut motion = [0.0; 4];
+    for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
+        let d = xc - ac;
+        for (r, m) in motion.iter_mut().enumerate() {
+            *m += sensitivity[r * n + c] * d;
+        }
+    }
+    motion
+}
+
+/// A Newton solution `found` that corrected the first-order prediction by more than the slack
+/// allows jumped to another branch of the closure (theta weighted by the lever arm h).
+fn no_branch_jump(
+    found: &Pose,
+    predicted: &Pose,
+    motion: [f64; 4],
+    h: f64,
+) -> Result<(), RowFailure> {
+    let norm = |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
+    let (found, predicted) = (found.to_array(), predicted.to_array());
+    let correction = norm(std::array::from_fn(|r| found[r] - predicted[r]));
+    let allowed = PREDICTION_SLACK_RATIO * norm(motion) + PREDICTION_SLACK_MM;
+    if correction <= allowed {
+        Ok(())
+    } else {
+        Err(RowFailure::BranchJump {
+            off_mm: correction,
+            allowed_mm: allowed,
+        })
+    }
 }
