@@ -382,13 +382,34 @@ fn write_rows<const W: usize>(
 /// the test does not make the two files import each other.
 #[cfg(test)]
 mod point_noise_tests {
-    use par4_model::{Geometry, Pose};
+    use par4_model::{Geometry, Joints, Pose};
     use proptest::prelude::*;
 
     use super::DistanceProblem;
     use crate::problem::measured_distances;
     use crate::solver::LeastSquaresProblem;
     use crate::{Campaign, ParameterSelection};
+
+    /// Poses around the workspace centre moved by the first four offsets (mm, mm, mm, deg),
+    /// their joints under `geometry`, and measured points off the model's by the last three
+    /// (mm), so that measured and model directions differ.
+    fn poses_joints_points(
+        geometry: &Geometry,
+        offsets: &[(f64, f64, f64, f64, f64, f64, f64)],
+    ) -> (Vec<Pose>, Vec<Joints>, Vec<[f64; 3]>) {
+        let model = geometry.kinematics();
+        let poses: Vec<Pose> = offsets
+            .iter()
+            .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
+            .collect();
+        let joints = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+        let points = poses
+            .iter()
+            .zip(offsets)
+            .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
+            .collect();
+        (poses, joints, points)
+    }
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(12))]
@@ -406,18 +427,7 @@ mod point_noise_tests {
             all in any::<bool>(),
         ) {
             let geometry = Geometry::par4_nominal();
-            let model = geometry.kinematics();
-            let poses: Vec<Pose> = offsets
-                .iter()
-                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
-                .collect();
-            let joints: Vec<_> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
-            // Measured points off the model's, so that measured and model directions differ.
-            let points: Vec<[f64; 3]> = poses
-                .iter()
-                .zip(&offsets)
-                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
-                .collect();
+            let (poses, joints, points) = poses_joints_points(&geometry, &offsets);
             let campaign = Campaign::new(joints, points.clone()).unwrap();
             let pairs: Vec<(usize, usize)> = if all {
                 (0..8).flat_map(|a| (a + 1..8).map(move |b| (a, b))).collect()
@@ -480,17 +490,7 @@ mod point_noise_tests {
             coincident in any::<bool>(),
         ) {
             let geometry = Geometry::par4_nominal();
-            let model = geometry.kinematics();
-            let poses: Vec<Pose> = offsets
-                .iter()
-                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
-                .collect();
-            let joints: Vec<_> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
-            let mut points: Vec<[f64; 3]> = poses
-                .iter()
-                .zip(&offsets)
-                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
-                .collect();
+            let (poses, joints, mut points) = poses_joints_points(&geometry, &offsets);
             if coincident {
                 points[1] = points[0];
             }
