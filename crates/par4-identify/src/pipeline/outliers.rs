@@ -38,7 +38,8 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{DMatrix, Matrix3, Matrix6, SMatrix, Vector3};
+use faer::{Accum, MatMut, MatRef, Par};
+use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
 use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
 
 use super::distances::resolve_distances;
@@ -191,6 +192,8 @@ impl<'a> Leverage<'a> {
     /// others). Without the projection the geometry directions that move every point
     /// rigidly, which distances cannot see and the registration takes out anyway, would
     /// count as uncertainty of every offset and inflate the statistic's denominator.
+    ///
+    /// The rows are stacked (3 per shot) so that S~ C is one matrix product.
     fn spreads(&self, poses: &[Pose], inliers: &[usize]) -> Spreads {
         let n = self.columns.len();
         let rows = poses.len();
@@ -203,22 +206,30 @@ impl<'a> Leverage<'a> {
         let centroid = inliers.iter().fold(Vector3::zeros(), |sum, &k| {
             sum + Vector3::from(poses[k].position())
         }) / inliers.len().max(1) as f64;
+        let arm = |k: usize| Vector3::from(poses[k].position()) - centroid;
         let rigid = |k: usize| -> SMatrix<f64, 3, 6> {
-            let p = Vector3::from(poses[k].position()) - centroid;
             let mut g = SMatrix::<f64, 3, 6>::zeros();
             g.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&(-p.cross_matrix()));
+                .copy_from(&(-arm(k).cross_matrix()));
             g.fixed_view_mut::<3, 3>(0, 3)
                 .copy_from(&Matrix3::identity());
             g
         };
+        // sum G^T G and sum G^T S: G^T = [[p]x ; I] (the cross matrix is skew).
         let mut normal = Matrix6::<f64>::zeros();
-        let mut coupling = DMatrix::<f64>::zeros(6, n);
+        let mut coupling = vec![0.0; 6 * n];
         for &k in inliers {
             let g = rigid(k);
             normal += g.transpose() * g;
-            let sk = DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]);
-            coupling += g.transpose() * sk;
+            let cross = arm(k).cross_matrix();
+            let sk = &s[k * 3 * n..(k + 1) * 3 * n];
+            for a in 0..3 {
+                for i in 0..n {
+                    let moved: f64 = (0..3).map(|b| cross[(a, b)] * sk[b * n + i]).sum();
+                    coupling[a * n + i] += moved;
+                    coupling[(3 + a) * n + i] += sk[a * n + i];
+                }
+            }
         }
         let Some(normal_inverse) = normal.try_inverse() else {
             return Spreads {
@@ -227,36 +238,59 @@ impl<'a> Leverage<'a> {
                 sensitivity: s,
             };
         };
-        let absorbed = normal_inverse * coupling;
-        let covariance = DMatrix::from_row_slice(n, n, &self.covariance);
+        let mut absorbed = vec![0.0; 6 * n];
+        for r in 0..6 {
+            for i in 0..n {
+                absorbed[r * n + i] = (0..6)
+                    .map(|c| normal_inverse[(r, c)] * coupling[c * n + i])
+                    .sum();
+            }
+        }
+        let mut unabsorbed = vec![0.0; rows * 3 * n];
+        for k in 0..rows {
+            if !poses[k].x.is_finite() {
+                continue;
+            }
+            let g = rigid(k);
+            for a in 0..3 {
+                for i in 0..n {
+                    let through: f64 = (0..6).map(|r| g[(a, r)] * absorbed[r * n + i]).sum();
+                    unabsorbed[k * 3 * n + a * n + i] = s[k * 3 * n + a * n + i] - through;
+                }
+            }
+        }
+        let mut weighted = vec![0.0; rows * 3 * n];
+        faer::linalg::matmul::matmul(
+            MatMut::from_row_major_slice_mut(&mut weighted, rows * 3, n),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&unabsorbed, rows * 3, n),
+            MatRef::from_row_major_slice(&self.covariance, n, n),
+            1.0,
+            Par::Seq,
+        );
         let mut in_registration = vec![false; rows];
         for &k in inliers {
             in_registration[k] = true;
         }
-        let mut unabsorbed_all = vec![0.0; rows * 3 * n];
         let spread = (0..rows)
             .map(|k| {
                 if !poses[k].x.is_finite() {
                     return Matrix3::zeros();
                 }
                 let g = rigid(k);
-                let unabsorbed =
-                    DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]) - g * &absorbed;
-                for a in 0..3 {
-                    for i in 0..n {
-                        unabsorbed_all[k * 3 * n + a * n + i] = unabsorbed[(a, i)];
-                    }
-                }
-                let spread = &unabsorbed * &covariance * unabsorbed.transpose();
+                let u = &unabsorbed[k * 3 * n..(k + 1) * 3 * n];
+                let w = &weighted[k * 3 * n..(k + 1) * 3 * n];
+                let spread = Matrix3::from_fn(|a, b| {
+                    (0..n).map(|i| w[a * n + i] * u[b * n + i]).sum::<f64>()
+                });
                 let registration = g * normal_inverse * g.transpose();
                 let sign = if in_registration[k] { -1.0 } else { 1.0 };
-                Matrix3::from_fn(|a, b| spread[(a, b)]) * self.residual_variance
-                    + registration * sign
+                spread * self.residual_variance + registration * sign
             })
             .collect();
         Spreads {
             spread,
-            unabsorbed: unabsorbed_all,
+            unabsorbed,
             sensitivity: s,
         }
     }
@@ -301,6 +335,10 @@ impl Deletion<'_, '_> {
     /// in no distance or more than [`MAX_DELETED_PAIRS`], or whose deletion leaves the
     /// geometry undetermined). `offsets` are the robot-frame offsets e_k, `factors` the
     /// Cholesky factors of each row's I + spread.
+    ///
+    /// The deleted geometries are found first, one per set of deleted distances (the two
+    /// shots of a disjoint pair share theirs); the offsets of every shot at every deleted
+    /// geometry are then one matrix product, whitened offsets' motions times the steps.
     fn statistics(
         &self,
         poses: &[Pose],
@@ -323,107 +361,128 @@ impl Deletion<'_, '_> {
                 pairs_of[b].push(i);
             }
         }
-        let covariance = DMatrix::from_row_slice(n, n, &leverage.covariance);
         let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
         let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
-        let fit: Vec<usize> = (0..rows)
-            .filter(|&k| in_fit[k] && factors[k].is_some())
-            .collect();
-        // Each offset and its motion with the geometry, whitened by its covariance once
-        // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
-        // then |L^-1 e + L^-1 S~ dx|, n multiply-adds per coordinate.
-        let mut whitened = vec![Vector3::zeros(); rows];
-        let mut whitened_motion = vec![0.0; rows * 3 * n];
-        for &l in &fit {
-            let Some(f) = factors[l].as_ref() else {
-                continue;
-            };
-            let lower = f.l();
-            whitened[l] = lower
-                .solve_lower_triangular(&offsets[l])
-                .unwrap_or_default();
-            let motion = DMatrix::from_row_slice(3, n, unabsorbed(l));
-            for i in 0..n {
-                let column = Vector3::new(motion[(0, i)], motion[(1, i)], motion[(2, i)]);
-                let w = lower.solve_lower_triangular(&column).unwrap_or_default();
-                for a in 0..3 {
-                    whitened_motion[l * 3 * n + a * n + i] = w[a];
-                }
-            }
-        }
-        let mut moved = vec![0.0; fit.len()];
-        let mut dx = vec![0.0; n];
-        // The two shots of a disjoint pair delete the same distance: the deleted geometry and
-        // its noise estimate are computed once for both.
-        let mut last: Option<(Vec<usize>, f64)> = None;
+
+        // The deleted geometries, each for a run of shots deleting the same distances.
+        let mut deletions: Vec<DeletedFit> = Vec::new();
+        let mut deletion_of: Vec<Option<usize>> = vec![None; rows];
         for k in 0..rows {
             let deleted = &pairs_of[k];
             if !in_fit[k] || deleted.is_empty() || deleted.len() > MAX_DELETED_PAIRS {
                 continue;
             }
-            let m = deleted.len();
-            // The weighted rows and residuals of the deleted distances.
-            let mut rows_d = DMatrix::<f64>::zeros(m, n);
-            let mut residual_d = nalgebra::DVector::<f64>::zeros(m);
-            for (j, &i) in deleted.iter().enumerate() {
-                let (a, b) = leverage.pairs[i];
-                let pa = Vector3::from(poses[a].position());
-                let pb = Vector3::from(poses[b].position());
-                let model = (pa - pb).norm();
-                let measured = point_distance(points[a], points[b]);
-                if !(model > 0.0) {
-                    continue;
-                }
-                let u = (pa - pb) / model;
-                let r = model - measured;
-                let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
-                let (sa, sb) = (sensitivity(a), sensitivity(b));
-                for c in 0..n {
-                    let d: f64 = (0..3).map(|x| u[x] * (sa[x * n + c] - sb[x * n + c])).sum();
-                    rows_d[(j, c)] = weight * d;
-                }
-                residual_d[j] = weight * r;
+            if let Some(last) = deletions.last()
+                && last.pairs == *deleted
+            {
+                deletion_of[k] = Some(deletions.len() - 1);
+                continue;
             }
-            let spread_d = &covariance * rows_d.transpose(); // n x m
-            let information = nalgebra::DMatrix::<f64>::identity(m, m) - &rows_d * &spread_d;
-            let Some(factor) = information.clone().cholesky() else {
+            let Some(fit) = self.deleted_fit(deleted, poses, points, &sensitivity) else {
                 continue;
             };
-            if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
+            deletions.push(fit);
+            deletion_of[k] = Some(deletions.len() - 1);
+        }
+        if deletions.is_empty() {
+            return out;
+        }
+
+        // Each offset and its motion with the geometry, whitened by its covariance once
+        // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
+        // then |L^-1 e + L^-1 S~ dx|.
+        let fit: Vec<usize> = (0..rows)
+            .filter(|&k| in_fit[k] && factors[k].is_some())
+            .collect();
+        let mut whitened = vec![Vector3::zeros(); fit.len()];
+        let mut whitened_motion = vec![0.0; fit.len() * 3 * n];
+        for (j, &l) in fit.iter().enumerate() {
+            let Some(f) = factors[l].as_ref() else {
                 continue;
+            };
+            let lower = f.l();
+            whitened[j] = lower
+                .solve_lower_triangular(&offsets[l])
+                .unwrap_or_default();
+            let motion = unabsorbed(l);
+            let to = &mut whitened_motion[j * 3 * n..(j + 1) * 3 * n];
+            for i in 0..n {
+                let y0 = motion[i] / lower[(0, 0)];
+                let y1 = (motion[n + i] - lower[(1, 0)] * y0) / lower[(1, 1)];
+                let y2 =
+                    (motion[2 * n + i] - lower[(2, 0)] * y0 - lower[(2, 1)] * y1) / lower[(2, 2)];
+                to[i] = y0;
+                to[n + i] = y1;
+                to[2 * n + i] = y2;
             }
-            let step = &spread_d * factor.solve(&residual_d);
-            dx.copy_from_slice(step.as_slice());
-            // The noise again, from the offsets at the deleted geometry of the shots outside
-            // the deleted distances.
-            let scale = match &last {
-                Some((set, scale)) if set == deleted => *scale,
-                _ => {
-                    let mut count = 0;
-                    for &l in &fit {
-                        if deleted.iter().any(|&i| {
-                            let (a, b) = leverage.pairs[i];
-                            a == l || b == l
-                        }) {
-                            continue;
-                        }
-                        let motion = &whitened_motion[l * 3 * n..(l + 1) * 3 * n];
-                        moved[count] = moved_offset(whitened[l], motion, &dx).norm();
+        }
+        let steps: Vec<f64> = deletions
+            .iter()
+            .flat_map(|d| d.step.iter().copied())
+            .collect();
+        // Row d: the whitened motions of every shot in the fit at deleted geometry d.
+        let mut motion_by_deletion = vec![0.0; deletions.len() * fit.len() * 3];
+        faer::linalg::matmul::matmul(
+            MatMut::from_row_major_slice_mut(
+                &mut motion_by_deletion,
+                deletions.len(),
+                fit.len() * 3,
+            ),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&steps, deletions.len(), n),
+            MatRef::from_row_major_slice(&whitened_motion, fit.len() * 3, n).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        // The noise again at each deleted geometry, from the offsets there of the shots
+        // outside the deleted distances.
+        let mut deleted_shot = vec![false; rows];
+        let mut moved = vec![0.0; fit.len()];
+        let scales: Vec<Option<f64>> = deletions
+            .iter()
+            .zip(motion_by_deletion.chunks_exact(fit.len() * 3))
+            .map(|(deletion, motions)| {
+                for &l in &deletion.shots {
+                    deleted_shot[l] = true;
+                }
+                let mut count = 0;
+                for ((&l, w), motion) in fit.iter().zip(&whitened).zip(motions.chunks_exact(3)) {
+                    if !deleted_shot[l] {
+                        moved[count] =
+                            Vector3::new(w[0] + motion[0], w[1] + motion[1], w[2] + motion[2])
+                                .norm();
                         count += 1;
                     }
-                    if count < MIN_TESTED_SHOTS {
-                        continue;
-                    }
-                    let scale = robust_scale_in_place(&mut moved[..count]);
-                    last = Some((deleted.clone(), scale));
-                    scale
                 }
+                for &l in &deletion.shots {
+                    deleted_shot[l] = false;
+                }
+                (count >= MIN_TESTED_SHOTS).then(|| robust_scale_in_place(&mut moved[..count]))
+            })
+            .collect();
+
+        // Each shot as a prediction of the fit without its distances.
+        for k in 0..rows {
+            let Some(d) = deletion_of[k] else {
+                continue;
             };
-            // Shot k as a prediction of the fit without its distances.
-            let e = moved_offset(offsets[k], unabsorbed(k), &dx);
-            let s_k = DMatrix::from_row_slice(3, n, unabsorbed(k));
-            let through = &s_k * &spread_d; // 3 x m
-            let added = &through * factor.solve(&through.transpose());
+            let Some(scale) = scales[d] else {
+                continue;
+            };
+            let deletion = &deletions[d];
+            let m = deletion.pairs.len();
+            let e = moved_offset(offsets[k], unabsorbed(k), &deletion.step);
+            let u = unabsorbed(k);
+            // S~_k C J_D^T (3 x m), padded with zero columns to the factor's size.
+            let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
+            for a in 0..3 {
+                for j in 0..m {
+                    through[(a, j)] = (0..n)
+                        .map(|i| u[a * n + i] * deletion.spread[i * MAX_DELETED_PAIRS + j])
+                        .sum();
+                }
+            }
+            let added = through * deletion.factor.solve(&through.transpose());
             let v = Matrix3::identity()
                 + self.spreads.spread[k]
                 + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
@@ -433,6 +492,95 @@ impl Deletion<'_, '_> {
         }
         out
     }
+
+    /// The fit without the distances `deleted` (indices into the pairs), to first order; None
+    /// when their rows carry almost all of the information in some direction.
+    fn deleted_fit<'s>(
+        &self,
+        deleted: &[usize],
+        poses: &[Pose],
+        points: &[[f64; 3]],
+        sensitivity: &impl Fn(usize) -> &'s [f64],
+    ) -> Option<DeletedFit> {
+        let leverage = self.leverage;
+        let n = leverage.columns.len();
+        let m = deleted.len();
+        // The weighted rows and residuals of the deleted distances.
+        let mut rows_d = vec![0.0; m * n];
+        let mut residual_d = SVector::<f64, MAX_DELETED_PAIRS>::zeros();
+        let mut shots = Vec::with_capacity(2 * m);
+        for (j, &i) in deleted.iter().enumerate() {
+            let (a, b) = leverage.pairs[i];
+            shots.extend([a, b]);
+            let pa = Vector3::from(poses[a].position());
+            let pb = Vector3::from(poses[b].position());
+            let model = (pa - pb).norm();
+            let measured = point_distance(points[a], points[b]);
+            if !(model > 0.0) {
+                continue;
+            }
+            let u = (pa - pb) / model;
+            let r = model - measured;
+            let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
+            let (sa, sb) = (sensitivity(a), sensitivity(b));
+            for c in 0..n {
+                let d: f64 = (0..3).map(|x| u[x] * (sa[x * n + c] - sb[x * n + c])).sum();
+                rows_d[j * n + c] = weight * d;
+            }
+            residual_d[j] = weight * r;
+        }
+        // C J_D^T (n x m, row-major with MAX_DELETED_PAIRS columns), and the information
+        // I - J_D C J_D^T padded with the identity (its factor's leading block is that of
+        // the m x m matrix, and the padding solves to zero).
+        let mut spread = vec![0.0; n * MAX_DELETED_PAIRS];
+        for r in 0..n {
+            let c_row = &leverage.covariance[r * n..(r + 1) * n];
+            for j in 0..m {
+                spread[r * MAX_DELETED_PAIRS + j] =
+                    (0..n).map(|c| c_row[c] * rows_d[j * n + c]).sum();
+            }
+        }
+        let mut information = SMatrix::<f64, MAX_DELETED_PAIRS, MAX_DELETED_PAIRS>::identity();
+        for a in 0..m {
+            for b in 0..m {
+                information[(a, b)] -= (0..n)
+                    .map(|c| rows_d[a * n + c] * spread[c * MAX_DELETED_PAIRS + b])
+                    .sum::<f64>();
+            }
+        }
+        let factor = information.cholesky()?;
+        if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
+            return None;
+        }
+        let solved = factor.solve(&residual_d);
+        let step = (0..n)
+            .map(|r| {
+                (0..m)
+                    .map(|j| spread[r * MAX_DELETED_PAIRS + j] * solved[j])
+                    .sum()
+            })
+            .collect();
+        Some(DeletedFit {
+            pairs: deleted.to_vec(),
+            shots,
+            step,
+            spread,
+            factor,
+        })
+    }
+}
+
+/// The fit without some distances, to first order (see [`Deletion`]).
+struct DeletedFit {
+    /// The deleted distances (indices into the pairs) and the shots they join.
+    pairs: Vec<usize>,
+    shots: Vec<usize>,
+    /// dx = C J_D^T (I - J_D C J_D^T)^-1 r_D.
+    step: Vec<f64>,
+    /// C J_D^T, n rows of [`MAX_DELETED_PAIRS`] (columns past the deleted count are zero).
+    spread: Vec<f64>,
+    /// The Cholesky factor of I - J_D C J_D^T, padded with the identity.
+    factor: nalgebra::Cholesky<f64, nalgebra::Const<MAX_DELETED_PAIRS>>,
 }
 
 /// The robot-frame offset e + S~ dx of a shot whose model point moves with the geometry.
@@ -440,8 +588,6 @@ fn moved_offset(e: Vector3<f64>, unabsorbed: &[f64], dx: &[f64]) -> Vector3<f64>
     let n = dx.len();
     Vector3::from_fn(|a, _| e[a] + (0..n).map(|i| unabsorbed[a * n + i] * dx[i]).sum::<f64>())
 }
-
-impl Leverage<'_> {}
 
 /// The outlier statistic of every row with a finite pose: registration and scale come from
 /// the rows with `in_fit` set, the offsets of the others are measured against them. None when
@@ -633,12 +779,12 @@ pub(crate) fn test_shots(
             options.formulation,
             options.solver.loss,
         );
-        let Some(ev) = evidence(
-            campaign.points(),
-            &current.identification.poses,
-            &in_fit,
-            leverage.as_ref(),
-        ) else {
+        // The shots left out are judged in the same evidence, as predictions at this
+        // geometry (their statistics do not enter the registration, the noise estimate nor
+        // the deletions, so those of the shots in the fit are as without them): the
+        // readmission and the record below need them.
+        let judged = judged_poses(campaign, current, &left_out, &last_poses);
+        let Some(ev) = evidence(campaign.points(), &judged, &in_fit, leverage.as_ref()) else {
             break;
         };
         let Some(worst) = (0..rows)
@@ -653,15 +799,8 @@ pub(crate) fn test_shots(
                 && test.handling == OutlierHandling::Exclude
                 && current.identification.report.termination.converged()
                 && let Some(before_by_pair) = before_by_pair.as_ref()
-                && let Some((back, start)) = readmissible(
-                    campaign,
-                    current,
-                    &left_out,
-                    &last_poses,
-                    &in_fit,
-                    leverage.as_ref(),
-                    test.threshold,
-                )
+                && let Some((back, start)) =
+                    readmissible(current, &left_out, judged, &ev, test.threshold)
             {
                 readmitted = true;
                 for &k in &back {
@@ -686,7 +825,9 @@ pub(crate) fn test_shots(
                 resolved = Some(next);
                 continue;
             }
-            settled = found.is_empty().then_some(ev);
+            // The record reuses this evidence unless it judges rows this one did not: the
+            // misfits of the inverse formulation, which it adds to the shots left out.
+            settled = (found.is_empty() || !has_misfits(current)).then_some(ev);
             break;
         };
         let converged = current.identification.report.termination.converged();
@@ -747,40 +888,54 @@ pub(crate) fn test_shots(
     Ok(current)
 }
 
-/// The shots left out whose statistic at the geometry of `current` (their model points by the
-/// FKM of their joints from their last pose, against the registration of the shots in the
-/// fit, as a prediction: see [`Leverage::spreads`]) is within the threshold, and `current`
-/// with those model points to start the solve with them from; None when there is none.
-fn readmissible(
+/// The poses the test judges at the geometry of `current`: those of its fit, and for each shot
+/// left out the FKM of its joints from its last pose (NaN where that fails).
+fn judged_poses(
     campaign: &Campaign,
     current: &Identified,
     left_out: &[bool],
     last_poses: &[Pose],
-    in_fit: &[bool],
-    leverage: Option<&Leverage<'_>>,
-    threshold: f64,
-) -> Option<(Vec<usize>, Identified)> {
-    let model = current.identification.geometry.kinematics();
+) -> Vec<Pose> {
     let mut poses = current.identification.poses.clone();
-    let mut candidates = Vec::new();
-    for k in 0..poses.len() {
-        if left_out[k] && last_poses[k].x.is_finite() {
-            poses[k] = model
-                .fkm(&campaign.joints()[k], &last_poses[k])
-                .unwrap_or(NAN_POSE);
-            candidates.push(k);
+    if left_out.iter().any(|&l| l) {
+        let model = current.identification.geometry.kinematics();
+        for k in 0..poses.len() {
+            if left_out[k] && last_poses[k].x.is_finite() {
+                poses[k] = model
+                    .fkm(&campaign.joints()[k], &last_poses[k])
+                    .unwrap_or(NAN_POSE);
+            }
         }
     }
-    let ev = evidence(campaign.points(), &poses, in_fit, leverage)?;
-    let back: Vec<usize> = candidates
-        .into_iter()
-        .filter(|&k| ev.statistic[k] <= threshold)
+    poses
+}
+
+/// True when the inverse formulation left out misfits of its own, which [`record`] judges
+/// with the shots the test left out.
+fn has_misfits(result: &Identified) -> bool {
+    left_out_by_formulation(result).any(|row| row.kind == Exclusion::Misfit)
+}
+
+/// The shots left out whose statistic in `ev` (the evidence at the geometry of `current`,
+/// their model points `judged` by the FKM of their joints from their last pose, against the
+/// registration of the shots in the fit, as predictions: see [`Leverage::spreads`]) is
+/// within the threshold, and `current` with those model points to start the solve with
+/// them from; None when there is none.
+fn readmissible(
+    current: &Identified,
+    left_out: &[bool],
+    judged: Vec<Pose>,
+    ev: &Evidence,
+    threshold: f64,
+) -> Option<(Vec<usize>, Identified)> {
+    let back: Vec<usize> = (0..judged.len())
+        .filter(|&k| left_out[k] && judged[k].x.is_finite() && ev.statistic[k] <= threshold)
         .collect();
     if back.is_empty() {
         return None;
     }
     let mut start = current.clone();
-    start.identification.poses = poses;
+    start.identification.poses = judged;
     Some((back, start))
 }
 
@@ -1069,6 +1224,230 @@ fn lift(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DMatrix;
+
+    /// The row-by-row form of [`Leverage::spreads`], as it was first written.
+    impl Leverage<'_> {
+        /// Per row, the covariance (per unit noise variance, robot frame) of the offset the
+        /// registered model point shows from the uncertainty of the estimates and of the
+        /// registration: c S~ (J^T J)^-1 S~^T + h, with S~_k = S_k - G_k A the part of dp/dK at
+        /// row k that the rigid registration over `inliers` does not absorb (G_k = [-[p_k]x | I]
+        /// the first-order rigid motions at p_k, A = (sum G^T G)^-1 sum G^T S over the inliers)
+        /// and h = -/+ G_k (sum G^T G)^-1 G_k^T the registration's own leverage on the noise
+        /// (minus for a row in the registration, whose noise it fits in part; plus for the
+        /// others). Without the projection the geometry directions that move every point
+        /// rigidly, which distances cannot see and the registration takes out anyway, would
+        /// count as uncertainty of every offset and inflate the statistic's denominator.
+        fn reference_spreads(&self, poses: &[Pose], inliers: &[usize]) -> Spreads {
+            let n = self.columns.len();
+            let rows = poses.len();
+            let mut s = vec![0.0; rows * 3 * n];
+            for k in 0..rows {
+                if poses[k].x.is_finite() {
+                    self.sensitivity_into(k, &poses[k], &mut s[k * 3 * n..(k + 1) * 3 * n]);
+                }
+            }
+            let centroid = inliers.iter().fold(Vector3::zeros(), |sum, &k| {
+                sum + Vector3::from(poses[k].position())
+            }) / inliers.len().max(1) as f64;
+            let rigid = |k: usize| -> SMatrix<f64, 3, 6> {
+                let p = Vector3::from(poses[k].position()) - centroid;
+                let mut g = SMatrix::<f64, 3, 6>::zeros();
+                g.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-p.cross_matrix()));
+                g.fixed_view_mut::<3, 3>(0, 3)
+                    .copy_from(&Matrix3::identity());
+                g
+            };
+            let mut normal = Matrix6::<f64>::zeros();
+            let mut coupling = DMatrix::<f64>::zeros(6, n);
+            for &k in inliers {
+                let g = rigid(k);
+                normal += g.transpose() * g;
+                let sk = DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n]);
+                coupling += g.transpose() * sk;
+            }
+            let Some(normal_inverse) = normal.try_inverse() else {
+                return Spreads {
+                    spread: vec![Matrix3::zeros(); rows],
+                    unabsorbed: Vec::new(),
+                    sensitivity: s,
+                };
+            };
+            let absorbed = normal_inverse * coupling;
+            let covariance = DMatrix::from_row_slice(n, n, &self.covariance);
+            let mut in_registration = vec![false; rows];
+            for &k in inliers {
+                in_registration[k] = true;
+            }
+            let mut unabsorbed_all = vec![0.0; rows * 3 * n];
+            let spread = (0..rows)
+                .map(|k| {
+                    if !poses[k].x.is_finite() {
+                        return Matrix3::zeros();
+                    }
+                    let g = rigid(k);
+                    let unabsorbed = DMatrix::from_row_slice(3, n, &s[k * 3 * n..(k + 1) * 3 * n])
+                        - g * &absorbed;
+                    for a in 0..3 {
+                        for i in 0..n {
+                            unabsorbed_all[k * 3 * n + a * n + i] = unabsorbed[(a, i)];
+                        }
+                    }
+                    let spread = &unabsorbed * &covariance * unabsorbed.transpose();
+                    let registration = g * normal_inverse * g.transpose();
+                    let sign = if in_registration[k] { -1.0 } else { 1.0 };
+                    Matrix3::from_fn(|a, b| spread[(a, b)]) * self.residual_variance
+                        + registration * sign
+                })
+                .collect();
+            Spreads {
+                spread,
+                unabsorbed: unabsorbed_all,
+                sensitivity: s,
+            }
+        }
+    }
+
+    /// The row-by-row form of [`Deletion::statistics`], as it was first written.
+    impl Deletion<'_, '_> {
+        /// Per row, the deleted statistic (NaN where it is not computed: rows out of `in_fit`,
+        /// in no distance or more than [`MAX_DELETED_PAIRS`], or whose deletion leaves the
+        /// geometry undetermined). `offsets` are the robot-frame offsets e_k, `factors` the
+        /// Cholesky factors of each row's I + spread.
+        fn reference_statistics(
+            &self,
+            poses: &[Pose],
+            points: &[[f64; 3]],
+            offsets: &[Vector3<f64>],
+            factors: &[Option<nalgebra::Cholesky<f64, nalgebra::U3>>],
+            in_fit: &[bool],
+        ) -> Vec<f64> {
+            let rows = poses.len();
+            let mut out = vec![f64::NAN; rows];
+            let leverage = self.leverage;
+            let n = leverage.columns.len();
+            if self.spreads.unabsorbed.is_empty() || leverage.pairs.is_empty() {
+                return out;
+            }
+            let mut pairs_of: Vec<Vec<usize>> = vec![Vec::new(); rows];
+            for (i, &(a, b)) in leverage.pairs.iter().enumerate() {
+                if a < rows && b < rows && in_fit[a] && in_fit[b] {
+                    pairs_of[a].push(i);
+                    pairs_of[b].push(i);
+                }
+            }
+            let covariance = DMatrix::from_row_slice(n, n, &leverage.covariance);
+            let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
+            let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
+            let fit: Vec<usize> = (0..rows)
+                .filter(|&k| in_fit[k] && factors[k].is_some())
+                .collect();
+            // Each offset and its motion with the geometry, whitened by its covariance once
+            // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
+            // then |L^-1 e + L^-1 S~ dx|, n multiply-adds per coordinate.
+            let mut whitened = vec![Vector3::zeros(); rows];
+            let mut whitened_motion = vec![0.0; rows * 3 * n];
+            for &l in &fit {
+                let Some(f) = factors[l].as_ref() else {
+                    continue;
+                };
+                let lower = f.l();
+                whitened[l] = lower
+                    .solve_lower_triangular(&offsets[l])
+                    .unwrap_or_default();
+                let motion = DMatrix::from_row_slice(3, n, unabsorbed(l));
+                for i in 0..n {
+                    let column = Vector3::new(motion[(0, i)], motion[(1, i)], motion[(2, i)]);
+                    let w = lower.solve_lower_triangular(&column).unwrap_or_default();
+                    for a in 0..3 {
+                        whitened_motion[l * 3 * n + a * n + i] = w[a];
+                    }
+                }
+            }
+            let mut moved = vec![0.0; fit.len()];
+            let mut dx = vec![0.0; n];
+            // The two shots of a disjoint pair delete the same distance: the deleted geometry and
+            // its noise estimate are computed once for both.
+            let mut last: Option<(Vec<usize>, f64)> = None;
+            for k in 0..rows {
+                let deleted = &pairs_of[k];
+                if !in_fit[k] || deleted.is_empty() || deleted.len() > MAX_DELETED_PAIRS {
+                    continue;
+                }
+                let m = deleted.len();
+                // The weighted rows and residuals of the deleted distances.
+                let mut rows_d = DMatrix::<f64>::zeros(m, n);
+                let mut residual_d = nalgebra::DVector::<f64>::zeros(m);
+                for (j, &i) in deleted.iter().enumerate() {
+                    let (a, b) = leverage.pairs[i];
+                    let pa = Vector3::from(poses[a].position());
+                    let pb = Vector3::from(poses[b].position());
+                    let model = (pa - pb).norm();
+                    let measured = point_distance(points[a], points[b]);
+                    if !(model > 0.0) {
+                        continue;
+                    }
+                    let u = (pa - pb) / model;
+                    let r = model - measured;
+                    let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
+                    let (sa, sb) = (sensitivity(a), sensitivity(b));
+                    for c in 0..n {
+                        let d: f64 = (0..3).map(|x| u[x] * (sa[x * n + c] - sb[x * n + c])).sum();
+                        rows_d[(j, c)] = weight * d;
+                    }
+                    residual_d[j] = weight * r;
+                }
+                let spread_d = &covariance * rows_d.transpose(); // n x m
+                let information = nalgebra::DMatrix::<f64>::identity(m, m) - &rows_d * &spread_d;
+                let Some(factor) = information.clone().cholesky() else {
+                    continue;
+                };
+                if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
+                    continue;
+                }
+                let step = &spread_d * factor.solve(&residual_d);
+                dx.copy_from_slice(step.as_slice());
+                // The noise again, from the offsets at the deleted geometry of the shots outside
+                // the deleted distances.
+                let scale = match &last {
+                    Some((set, scale)) if set == deleted => *scale,
+                    _ => {
+                        let mut count = 0;
+                        for &l in &fit {
+                            if deleted.iter().any(|&i| {
+                                let (a, b) = leverage.pairs[i];
+                                a == l || b == l
+                            }) {
+                                continue;
+                            }
+                            let motion = &whitened_motion[l * 3 * n..(l + 1) * 3 * n];
+                            moved[count] = moved_offset(whitened[l], motion, &dx).norm();
+                            count += 1;
+                        }
+                        if count < MIN_TESTED_SHOTS {
+                            continue;
+                        }
+                        let scale = robust_scale_in_place(&mut moved[..count]);
+                        last = Some((deleted.clone(), scale));
+                        scale
+                    }
+                };
+                // Shot k as a prediction of the fit without its distances.
+                let e = moved_offset(offsets[k], unabsorbed(k), &dx);
+                let s_k = DMatrix::from_row_slice(3, n, unabsorbed(k));
+                let through = &s_k * &spread_d; // 3 x m
+                let added = &through * factor.solve(&through.transpose());
+                let v = Matrix3::identity()
+                    + self.spreads.spread[k]
+                    + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
+                if let Some(f) = v.cholesky() {
+                    out[k] = e.dot(&f.solve(&e)).sqrt() / scale;
+                }
+            }
+            out
+        }
+    }
 
     fn pose(p: [f64; 3]) -> Pose {
         Pose::new(p[0], p[1], p[2], 0.0)
@@ -1101,6 +1480,140 @@ mod tests {
             }
         }
         (poses, points, frame)
+    }
+
+    /// campaign_a identified with consecutive or all pairs, with some shots moved by
+    /// millimetres, kept in the fit, and the inputs of the statistic at its solution.
+    fn identified_campaign_a(
+        pairs: crate::PairSelection,
+        loss: Loss,
+    ) -> (Campaign, Vec<(usize, usize)>, Identified, IdentifyOptions) {
+        let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
+        let nominal = Geometry::load(fixtures.join("par4_nominal.toml")).expect("nominal");
+        let data = crate::read_measurements(
+            &fixtures.join("campaign_a/points.csv"),
+            &crate::CsvFormat::default(),
+        )
+        .expect("campaign_a");
+        let clean = Campaign::from_measurements(&data).expect("campaign_a");
+        let mut points = clean.points().to_vec();
+        for (row, offset) in [
+            (7, [1.2, -0.9, 0.8]),
+            (30, [-2.0, 0.5, 1.5]),
+            (61, [0.3, 2.2, -0.4]),
+        ] {
+            for c in 0..3 {
+                points[row][c] += offset[c];
+            }
+        }
+        let campaign = Campaign::new(clean.joints().to_vec(), points).expect("campaign");
+        let pairs = pairs.pairs(campaign.len()).expect("pairs");
+        let mut options = IdentifyOptions::default();
+        options.solver.loss = loss;
+        let identification =
+            crate::identify_distances(&nominal, &campaign, &pairs, &options).expect("identified");
+        let first = Identified {
+            identification,
+            positions: None,
+            inverse: None,
+        };
+        (campaign, pairs, first, options)
+    }
+
+    #[test]
+    fn stacked_statistics_equal_the_row_by_row_ones() {
+        for (selection, loss) in [
+            (crate::PairSelection::Consecutive, Loss::Squared),
+            (
+                crate::PairSelection::Consecutive,
+                Loss::Cauchy { scale: 0.02 },
+            ),
+            (crate::PairSelection::All, Loss::Squared),
+        ] {
+            let (campaign, _, first, options) = identified_campaign_a(selection.clone(), loss);
+            let poses = &first.identification.poses;
+            let rows = poses.len();
+            let leverage = Leverage::of(&first, campaign.joints(), options.formulation, loss)
+                .expect("leverage");
+            // One shot out of the fit and out of the registration, as after an exclusion.
+            let mut in_fit = vec![true; rows];
+            in_fit[30] = false;
+            let inliers: Vec<usize> = (0..rows).filter(|&k| k != 30 && k != 61).collect();
+            let stacked = leverage.spreads(poses, &inliers);
+            let reference = leverage.reference_spreads(poses, &inliers);
+            let close = |a: f64, b: f64, what: &str| {
+                assert!(
+                    (a - b).abs() <= 1e-10 * (1.0 + b.abs()),
+                    "{what}: {a} against {b} ({selection:?}, {loss:?})"
+                );
+            };
+            for k in 0..rows {
+                for a in 0..3 {
+                    for b in 0..3 {
+                        close(
+                            stacked.spread[k][(a, b)],
+                            reference.spread[k][(a, b)],
+                            "spread",
+                        );
+                    }
+                }
+            }
+            for (a, b) in stacked.unabsorbed.iter().zip(&reference.unabsorbed) {
+                close(*a, *b, "unabsorbed");
+            }
+            assert_eq!(stacked.unabsorbed.len(), reference.unabsorbed.len());
+            let frame = register_points(
+                &inliers
+                    .iter()
+                    .map(|&k| poses[k].position())
+                    .collect::<Vec<_>>(),
+                &inliers
+                    .iter()
+                    .map(|&k| campaign.points()[k])
+                    .collect::<Vec<_>>(),
+            )
+            .expect("registration")
+            .transform;
+            let offsets: Vec<Vector3<f64>> = (0..rows)
+                .map(|k| {
+                    let seen = frame.apply(poses[k].position());
+                    frame.rotation.transpose()
+                        * Vector3::from_fn(|c, _| seen[c] - campaign.points()[k][c])
+                })
+                .collect();
+            let factors: Vec<_> = (0..rows)
+                .map(|k| (Matrix3::identity() + reference.spread[k]).cholesky())
+                .collect();
+            let deletion = Deletion {
+                leverage: &leverage,
+                spreads: &reference,
+            };
+            let fast = deletion.statistics(poses, campaign.points(), &offsets, &factors, &in_fit);
+            let slow = deletion.reference_statistics(
+                poses,
+                campaign.points(),
+                &offsets,
+                &factors,
+                &in_fit,
+            );
+            let mut computed = 0;
+            for (k, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert_eq!(a.is_finite(), b.is_finite(), "row {k}: {a} against {b}");
+                if b.is_finite() {
+                    close(*a, *b, "deleted statistic");
+                    computed += 1;
+                }
+            }
+            // Consecutive pairs: most shots in the fit are judged by the deletion (not 30,
+            // out of the fit, nor its partner 31, left in no distance); all pairs: none, each
+            // shot being in 118 distances.
+            match selection {
+                crate::PairSelection::Consecutive => {
+                    assert!(computed >= 100 && !fast[31].is_finite(), "{computed}")
+                }
+                _ => assert_eq!(computed, 0),
+            }
+        }
     }
 
     #[test]
