@@ -41,6 +41,7 @@ use std::collections::HashMap;
 use faer::{Accum, MatMut, MatRef, Par};
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
 use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
+use rayon::prelude::*;
 
 use super::distances::resolve_distances;
 use super::inverse::identify_ikm;
@@ -84,6 +85,9 @@ const MAX_DELETED_PAIRS: usize = 4;
 /// (1 - leverage below 1e-6) leaves the geometry undetermined there: not judged by it.
 const MIN_DELETION_RESIDUAL_VARIANCE: f64 = 1e-6;
 
+/// Rows per parallel task of the test's per-row work (a few microseconds each).
+const ROWS_PER_TASK: usize = 16;
+
 /// The statistic and offset of every row, and the scale they are judged by.
 struct Evidence {
     statistic: Vec<f64>,
@@ -125,6 +129,10 @@ impl<'a> Leverage<'a> {
         }
         let columns: Vec<usize> = id.selection.indices().to_vec();
         let n = columns.len();
+        // (The deletions keep their columns in arrays of the extended vector's length.)
+        if n == 0 || n > EXTENDED_PARAMETER_COUNT {
+            return None;
+        }
         let std = id.uncertainty.std.get(..n)?;
         if std.iter().any(|s| !s.is_finite()) || id.uncertainty.correlation.len() < n {
             return None;
@@ -198,11 +206,14 @@ impl<'a> Leverage<'a> {
         let n = self.columns.len();
         let rows = poses.len();
         let mut s = vec![0.0; rows * 3 * n];
-        for k in 0..rows {
-            if poses[k].x.is_finite() {
-                self.sensitivity_into(k, &poses[k], &mut s[k * 3 * n..(k + 1) * 3 * n]);
-            }
-        }
+        s.par_chunks_mut((3 * n).max(1))
+            .enumerate()
+            .with_min_len(ROWS_PER_TASK)
+            .for_each(|(k, out)| {
+                if poses[k].x.is_finite() {
+                    self.sensitivity_into(k, &poses[k], out);
+                }
+            });
         let centroid = inliers.iter().fold(Vector3::zeros(), |sum, &k| {
             sum + Vector3::from(poses[k].position())
         }) / inliers.len().max(1) as f64;
@@ -221,14 +232,23 @@ impl<'a> Leverage<'a> {
         for &k in inliers {
             let g = rigid(k);
             normal += g.transpose() * g;
-            let cross = arm(k).cross_matrix();
+            let p = arm(k);
             let sk = &s[k * 3 * n..(k + 1) * 3 * n];
-            for a in 0..3 {
-                for i in 0..n {
-                    let moved: f64 = (0..3).map(|b| cross[(a, b)] * sk[b * n + i]).sum();
-                    coupling[a * n + i] += moved;
-                    coupling[(3 + a) * n + i] += sk[a * n + i];
-                }
+            let (s0, rest) = sk.split_at(n);
+            let (s1, s2) = rest.split_at(n);
+            let (c012, c345) = coupling.split_at_mut(3 * n);
+            let (c0, rest) = c012.split_at_mut(n);
+            let (c1, c2) = rest.split_at_mut(n);
+            let (c3, rest) = c345.split_at_mut(n);
+            let (c4, c5) = rest.split_at_mut(n);
+            for i in 0..n {
+                // [p]x S_k, then S_k.
+                c0[i] += p[1] * s2[i] - p[2] * s1[i];
+                c1[i] += p[2] * s0[i] - p[0] * s2[i];
+                c2[i] += p[0] * s1[i] - p[1] * s0[i];
+                c3[i] += s0[i];
+                c4[i] += s1[i];
+                c5[i] += s2[i];
             }
         }
         let Some(normal_inverse) = normal.try_inverse() else {
@@ -247,18 +267,24 @@ impl<'a> Leverage<'a> {
             }
         }
         let mut unabsorbed = vec![0.0; rows * 3 * n];
-        for k in 0..rows {
-            if !poses[k].x.is_finite() {
-                continue;
-            }
-            let g = rigid(k);
-            for a in 0..3 {
-                for i in 0..n {
-                    let through: f64 = (0..6).map(|r| g[(a, r)] * absorbed[r * n + i]).sum();
-                    unabsorbed[k * 3 * n + a * n + i] = s[k * 3 * n + a * n + i] - through;
+        unabsorbed
+            .par_chunks_mut((3 * n).max(1))
+            .enumerate()
+            .with_min_len(ROWS_PER_TASK)
+            .for_each(|(k, out)| {
+                if !poses[k].x.is_finite() {
+                    return;
                 }
-            }
-        }
+                // S_k - G_k A with G_k A = -[p]x A_rotation + A_translation.
+                let p = arm(k);
+                let sk = &s[k * 3 * n..(k + 1) * 3 * n];
+                let a = |r: usize, i: usize| absorbed[r * n + i];
+                for i in 0..n {
+                    out[i] = sk[i] - (p[2] * a(1, i) - p[1] * a(2, i) + a(3, i));
+                    out[n + i] = sk[n + i] - (p[0] * a(2, i) - p[2] * a(0, i) + a(4, i));
+                    out[2 * n + i] = sk[2 * n + i] - (p[1] * a(0, i) - p[0] * a(1, i) + a(5, i));
+                }
+            });
         let mut weighted = vec![0.0; rows * 3 * n];
         faer::linalg::matmul::matmul(
             MatMut::from_row_major_slice_mut(&mut weighted, rows * 3, n),
@@ -273,6 +299,8 @@ impl<'a> Leverage<'a> {
             in_registration[k] = true;
         }
         let spread = (0..rows)
+            .into_par_iter()
+            .with_min_len(ROWS_PER_TASK)
             .map(|k| {
                 if !poses[k].x.is_finite() {
                     return Matrix3::zeros();
@@ -354,39 +382,44 @@ impl Deletion<'_, '_> {
         if self.spreads.unabsorbed.is_empty() || leverage.pairs.is_empty() {
             return out;
         }
-        let mut pairs_of: Vec<Vec<usize>> = vec![Vec::new(); rows];
+        // The distances of each row, as far as MAX_DELETED_PAIRS (a row in more is not
+        // judged by deletion: its count goes on, its list stops).
+        let mut pairs_of = vec![([0; MAX_DELETED_PAIRS], 0_usize); rows];
         for (i, &(a, b)) in leverage.pairs.iter().enumerate() {
             if a < rows && b < rows && in_fit[a] && in_fit[b] {
-                pairs_of[a].push(i);
-                pairs_of[b].push(i);
+                for row in [a, b] {
+                    let (list, count) = &mut pairs_of[row];
+                    if let Some(slot) = list.get_mut(*count) {
+                        *slot = i;
+                    }
+                    *count += 1;
+                }
             }
         }
         let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
         let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
 
-        // The deleted geometries, each for a run of shots deleting the same distances.
-        let mut deletions: Vec<DeletedFit> = Vec::new();
+        // The deleted geometries, one for each run of shots deleting the same distances.
+        let mut deleted_sets: Vec<&[usize]> = Vec::new();
         let mut deletion_of: Vec<Option<usize>> = vec![None; rows];
         for k in 0..rows {
-            let deleted = &pairs_of[k];
-            if !in_fit[k] || deleted.is_empty() || deleted.len() > MAX_DELETED_PAIRS {
+            let (list, count) = &pairs_of[k];
+            if !in_fit[k] || *count == 0 || *count > MAX_DELETED_PAIRS {
                 continue;
             }
-            if let Some(last) = deletions.last()
-                && last.pairs == *deleted
-            {
-                deletion_of[k] = Some(deletions.len() - 1);
-                continue;
+            let deleted = &list[..*count];
+            if deleted_sets.last() != Some(&deleted) {
+                deleted_sets.push(deleted);
             }
-            let Some(fit) = self.deleted_fit(deleted, poses, points, &sensitivity) else {
-                continue;
-            };
-            deletions.push(fit);
-            deletion_of[k] = Some(deletions.len() - 1);
+            deletion_of[k] = Some(deleted_sets.len() - 1);
         }
-        if deletions.is_empty() {
+        if deleted_sets.is_empty() {
             return out;
         }
+        let deletions: Vec<Option<DeletedFit>> = deleted_sets
+            .par_iter()
+            .map(|deleted| self.deleted_fit(deleted, poses, points, &sensitivity))
+            .collect();
 
         // Each offset and its motion with the geometry, whitened by its covariance once
         // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
@@ -416,10 +449,13 @@ impl Deletion<'_, '_> {
                 to[2 * n + i] = y2;
             }
         }
-        let steps: Vec<f64> = deletions
-            .iter()
-            .flat_map(|d| d.step.iter().copied())
-            .collect();
+        // (A deletion that leaves the geometry undetermined has no step: zeros, never used.)
+        let mut steps = vec![0.0; deletions.len() * n];
+        for (to, deletion) in steps.chunks_exact_mut(n.max(1)).zip(&deletions) {
+            if let Some(deletion) = deletion {
+                to.copy_from_slice(&deletion.step[..n]);
+            }
+        }
         // Row d: the whitened motions of every shot in the fit at deleted geometry d.
         let mut motion_by_deletion = vec![0.0; deletions.len() * fit.len() * 3];
         faer::linalg::matmul::matmul(
@@ -436,60 +472,62 @@ impl Deletion<'_, '_> {
         );
         // The noise again at each deleted geometry, from the offsets there of the shots
         // outside the deleted distances.
-        let mut deleted_shot = vec![false; rows];
-        let mut moved = vec![0.0; fit.len()];
         let scales: Vec<Option<f64>> = deletions
-            .iter()
-            .zip(motion_by_deletion.chunks_exact(fit.len() * 3))
-            .map(|(deletion, motions)| {
-                for &l in &deletion.shots {
-                    deleted_shot[l] = true;
-                }
-                let mut count = 0;
-                for ((&l, w), motion) in fit.iter().zip(&whitened).zip(motions.chunks_exact(3)) {
-                    if !deleted_shot[l] {
-                        moved[count] =
-                            Vector3::new(w[0] + motion[0], w[1] + motion[1], w[2] + motion[2])
-                                .norm();
-                        count += 1;
+            .par_iter()
+            .zip(motion_by_deletion.par_chunks_exact((fit.len() * 3).max(1)))
+            .map_init(
+                || (vec![false; rows], vec![0.0; fit.len()]),
+                |(deleted_shot, moved), (deletion, motions)| {
+                    let deletion = deletion.as_ref()?;
+                    for &l in deletion.shots() {
+                        deleted_shot[l] = true;
                     }
-                }
-                for &l in &deletion.shots {
-                    deleted_shot[l] = false;
-                }
-                (count >= MIN_TESTED_SHOTS).then(|| robust_scale_in_place(&mut moved[..count]))
-            })
+                    let mut count = 0;
+                    for ((&l, w), motion) in fit.iter().zip(&whitened).zip(motions.chunks_exact(3))
+                    {
+                        if !deleted_shot[l] {
+                            moved[count] =
+                                Vector3::new(w[0] + motion[0], w[1] + motion[1], w[2] + motion[2])
+                                    .norm();
+                            count += 1;
+                        }
+                    }
+                    for &l in deletion.shots() {
+                        deleted_shot[l] = false;
+                    }
+                    (count >= MIN_TESTED_SHOTS).then(|| robust_scale_in_place(&mut moved[..count]))
+                },
+            )
             .collect();
 
         // Each shot as a prediction of the fit without its distances.
-        for k in 0..rows {
-            let Some(d) = deletion_of[k] else {
-                continue;
-            };
-            let Some(scale) = scales[d] else {
-                continue;
-            };
-            let deletion = &deletions[d];
-            let m = deletion.pairs.len();
-            let e = moved_offset(offsets[k], unabsorbed(k), &deletion.step);
-            let u = unabsorbed(k);
-            // S~_k C J_D^T (3 x m), padded with zero columns to the factor's size.
-            let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
-            for a in 0..3 {
-                for j in 0..m {
-                    through[(a, j)] = (0..n)
-                        .map(|i| u[a * n + i] * deletion.spread[i * MAX_DELETED_PAIRS + j])
-                        .sum();
+        out.par_iter_mut()
+            .enumerate()
+            .with_min_len(ROWS_PER_TASK)
+            .for_each(|(k, out)| {
+                let Some(d) = deletion_of[k] else {
+                    return;
+                };
+                let (Some(deletion), Some(scale)) = (deletions[d].as_ref(), scales[d]) else {
+                    return;
+                };
+                let e = moved_offset(offsets[k], unabsorbed(k), &deletion.step[..n]);
+                let u = unabsorbed(k);
+                // S~_k C J_D^T (3 x m), padded with zero columns to the factor's size.
+                let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
+                for a in 0..3 {
+                    for j in 0..deletion.count {
+                        through[(a, j)] = dot(&u[a * n..(a + 1) * n], &deletion.spread[j][..n]);
+                    }
                 }
-            }
-            let added = through * deletion.factor.solve(&through.transpose());
-            let v = Matrix3::identity()
-                + self.spreads.spread[k]
-                + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
-            if let Some(f) = v.cholesky() {
-                out[k] = e.dot(&f.solve(&e)).sqrt() / scale;
-            }
-        }
+                let added = through * deletion.factor.solve(&through.transpose());
+                let v = Matrix3::identity()
+                    + self.spreads.spread[k]
+                    + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
+                if let Some(f) = v.cholesky() {
+                    *out = e.dot(&f.solve(&e)).sqrt() / scale;
+                }
+            });
         out
     }
 
@@ -506,12 +544,13 @@ impl Deletion<'_, '_> {
         let n = leverage.columns.len();
         let m = deleted.len();
         // The weighted rows and residuals of the deleted distances.
-        let mut rows_d = vec![0.0; m * n];
+        let mut rows_d = [[0.0; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS];
         let mut residual_d = SVector::<f64, MAX_DELETED_PAIRS>::zeros();
-        let mut shots = Vec::with_capacity(2 * m);
+        let mut shots = [0; 2 * MAX_DELETED_PAIRS];
         for (j, &i) in deleted.iter().enumerate() {
             let (a, b) = leverage.pairs[i];
-            shots.extend([a, b]);
+            shots[2 * j] = a;
+            shots[2 * j + 1] = b;
             let pa = Vector3::from(poses[a].position());
             let pb = Vector3::from(poses[b].position());
             let model = (pa - pb).norm();
@@ -523,29 +562,27 @@ impl Deletion<'_, '_> {
             let r = model - measured;
             let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
             let (sa, sb) = (sensitivity(a), sensitivity(b));
-            for c in 0..n {
-                let d: f64 = (0..3).map(|x| u[x] * (sa[x * n + c] - sb[x * n + c])).sum();
-                rows_d[j * n + c] = weight * d;
+            for (c, to) in rows_d[j][..n].iter_mut().enumerate() {
+                let d = u[0] * (sa[c] - sb[c])
+                    + u[1] * (sa[n + c] - sb[n + c])
+                    + u[2] * (sa[2 * n + c] - sb[2 * n + c]);
+                *to = weight * d;
             }
             residual_d[j] = weight * r;
         }
-        // C J_D^T (n x m, row-major with MAX_DELETED_PAIRS columns), and the information
-        // I - J_D C J_D^T padded with the identity (its factor's leading block is that of
-        // the m x m matrix, and the padding solves to zero).
-        let mut spread = vec![0.0; n * MAX_DELETED_PAIRS];
-        for r in 0..n {
-            let c_row = &leverage.covariance[r * n..(r + 1) * n];
-            for j in 0..m {
-                spread[r * MAX_DELETED_PAIRS + j] =
-                    (0..n).map(|c| c_row[c] * rows_d[j * n + c]).sum();
+        // C J_D^T (column j for distance j), and the information I - J_D C J_D^T padded
+        // with the identity (its factor's leading block is that of the m x m matrix, and the
+        // padding solves to zero).
+        let mut spread = [[0.0; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS];
+        for (column, row_d) in spread.iter_mut().zip(&rows_d).take(m) {
+            for (r, to) in column[..n].iter_mut().enumerate() {
+                *to = dot(&leverage.covariance[r * n..(r + 1) * n], &row_d[..n]);
             }
         }
         let mut information = SMatrix::<f64, MAX_DELETED_PAIRS, MAX_DELETED_PAIRS>::identity();
         for a in 0..m {
             for b in 0..m {
-                information[(a, b)] -= (0..n)
-                    .map(|c| rows_d[a * n + c] * spread[c * MAX_DELETED_PAIRS + b])
-                    .sum::<f64>();
+                information[(a, b)] -= dot(&rows_d[a][..n], &spread[b][..n]);
             }
         }
         let factor = information.cholesky()?;
@@ -553,15 +590,12 @@ impl Deletion<'_, '_> {
             return None;
         }
         let solved = factor.solve(&residual_d);
-        let step = (0..n)
-            .map(|r| {
-                (0..m)
-                    .map(|j| spread[r * MAX_DELETED_PAIRS + j] * solved[j])
-                    .sum()
-            })
-            .collect();
+        let mut step = [0.0; EXTENDED_PARAMETER_COUNT];
+        for (r, to) in step[..n].iter_mut().enumerate() {
+            *to = (0..m).map(|j| spread[j][r] * solved[j]).sum();
+        }
         Some(DeletedFit {
-            pairs: deleted.to_vec(),
+            count: m,
             shots,
             step,
             spread,
@@ -570,23 +604,35 @@ impl Deletion<'_, '_> {
     }
 }
 
-/// The fit without some distances, to first order (see [`Deletion`]).
+/// The fit without some distances, to first order (see [`Deletion`]), over the n selected
+/// columns (the arrays' first n entries).
 struct DeletedFit {
-    /// The deleted distances (indices into the pairs) and the shots they join.
-    pairs: Vec<usize>,
-    shots: Vec<usize>,
+    /// The number of deleted distances, and the shots they join (two per distance).
+    count: usize,
+    shots: [usize; 2 * MAX_DELETED_PAIRS],
     /// dx = C J_D^T (I - J_D C J_D^T)^-1 r_D.
-    step: Vec<f64>,
-    /// C J_D^T, n rows of [`MAX_DELETED_PAIRS`] (columns past the deleted count are zero).
-    spread: Vec<f64>,
+    step: [f64; EXTENDED_PARAMETER_COUNT],
+    /// C J_D^T, column after column (columns past the deleted count are zero).
+    spread: [[f64; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS],
     /// The Cholesky factor of I - J_D C J_D^T, padded with the identity.
     factor: nalgebra::Cholesky<f64, nalgebra::Const<MAX_DELETED_PAIRS>>,
+}
+
+impl DeletedFit {
+    fn shots(&self) -> &[usize] {
+        &self.shots[..2 * self.count]
+    }
+}
+
+/// The sum of the products of `a` and `b`, in order.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// The robot-frame offset e + S~ dx of a shot whose model point moves with the geometry.
 fn moved_offset(e: Vector3<f64>, unabsorbed: &[f64], dx: &[f64]) -> Vector3<f64> {
     let n = dx.len();
-    Vector3::from_fn(|a, _| e[a] + (0..n).map(|i| unabsorbed[a * n + i] * dx[i]).sum::<f64>())
+    Vector3::from_fn(|a, _| e[a] + dot(&unabsorbed[a * n..(a + 1) * n], dx))
 }
 
 /// The outlier statistic of every row with a finite pose: registration and scale come from
