@@ -53,7 +53,9 @@ use super::result::{
 };
 use crate::campaign::{SubCampaign, point_distance};
 use crate::error::FlaggedShot;
-use crate::{Campaign, IdentifyError, Loss, RigidTransform, Stage, register_points};
+use crate::{
+    Campaign, IdentifyError, Loss, ParameterSelection, RigidTransform, Stage, register_points,
+};
 
 /// The median of chi-square with 3 degrees of freedom: the median squared offset of clean
 /// shots is this many times the per-coordinate noise variance.
@@ -103,6 +105,7 @@ pub(crate) struct Leverage<'a> {
     model: Kinematics,
     joints: &'a [Joints],
     columns: Vec<usize>,
+    selection: ParameterSelection,
     covariance: Vec<f64>,
     residual_variance: f64,
     /// The distances of the fit (campaign rows) and the loss it minimised; empty for the
@@ -148,6 +151,7 @@ impl<'a> Leverage<'a> {
             model: id.geometry.kinematics(),
             joints,
             columns,
+            selection: id.selection.clone(),
             covariance,
             residual_variance: match formulation {
                 Formulation::Distances => 2.0,
@@ -182,10 +186,13 @@ impl<'a> Leverage<'a> {
                 .is_ok()
         };
         let n = self.columns.len();
-        for a in 0..3 {
-            for (i, &c) in self.columns.iter().enumerate() {
-                let v = sensitivity[a][c];
-                out[a * n + i] = if evaluated && v.is_finite() { v } else { 0.0 };
+        for (a, to) in out.chunks_exact_mut(n).take(3).enumerate() {
+            // A tied pair of tilts moves both entries: its column is their sum.
+            self.selection.project(&sensitivity[a], to);
+            for v in to.iter_mut() {
+                if !(evaluated && v.is_finite()) {
+                    *v = 0.0;
+                }
             }
         }
     }
@@ -1658,6 +1665,73 @@ mod tests {
                     assert!(computed >= 100 && !fast[31].is_finite(), "{computed}")
                 }
                 _ => assert_eq!(computed, 0),
+            }
+        }
+    }
+
+    #[test]
+    fn leverage_rows_are_the_derivatives_of_the_model_points_over_the_selection() {
+        // The extended selection ties opposite tilts: one column moves two entries of the
+        // extended vector, and its derivative is the sum of theirs.
+        let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
+        let nominal = Geometry::load(fixtures.join("par4_nominal.toml")).expect("nominal");
+        let data = crate::read_measurements(
+            &fixtures.join("campaign_a/points.csv"),
+            &crate::CsvFormat::default(),
+        )
+        .expect("campaign_a");
+        let campaign = Campaign::from_measurements(&data).expect("campaign_a");
+        let pairs = crate::PairSelection::All
+            .pairs(campaign.len())
+            .expect("pairs");
+        let options = IdentifyOptions {
+            selection: ParameterSelection::extended_default(),
+            ..IdentifyOptions::default()
+        };
+        let identification =
+            crate::identify_distances(&nominal, &campaign, &pairs, &options).expect("identified");
+        let first = Identified {
+            identification,
+            positions: None,
+            inverse: None,
+        };
+        let leverage = Leverage::of(
+            &first,
+            campaign.joints(),
+            options.formulation,
+            options.solver.loss,
+        )
+        .expect("leverage");
+        let id = &first.identification;
+        let selection = &options.selection;
+        let values = selection.extract(&id.geometry);
+        let n = values.len();
+        for k in [0, 37, 101] {
+            let pose = id.poses[k];
+            let mut rows = vec![0.0; 3 * n];
+            leverage.sensitivity_into(k, &pose, &mut rows);
+            for i in 0..n {
+                let h = 1e-6;
+                let at = |d: f64| {
+                    let mut v = values.clone();
+                    v[i] += d;
+                    let g = selection.geometry_of(&id.geometry, &v).expect("geometry");
+                    g.kinematics()
+                        .fkm(&campaign.joints()[k], &pose)
+                        .expect("fkm")
+                        .position()
+                };
+                let (plus, minus) = (at(h), at(-h));
+                for a in 0..3 {
+                    let numeric = (plus[a] - minus[a]) / (2.0 * h);
+                    assert!(
+                        (rows[a * n + i] - numeric).abs() <= 1e-5 * (1.0 + numeric.abs()),
+                        "row {k}, column {} ({}), coordinate {a}: {} against {numeric}",
+                        i,
+                        selection.names()[i],
+                        rows[a * n + i]
+                    );
+                }
             }
         }
     }
