@@ -65,13 +65,6 @@ pub fn identify(
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<Identified, IdentifyError> {
-    // The outlier test registers B'_0 of each pose onto the measured points: with non-perfect
-    // parallelograms the measured point is the reflector, which turns with the plate.
-    if nominal.parallelogram.is_some() && options.outliers.handling != OutlierHandling::Keep {
-        return Err(IdentifyError::DefectsNotModelled {
-            what: "the outlier test",
-        });
-    }
     let first = identify_formulation(nominal, campaign, pairs, options)?;
     outliers::test_shots(nominal, campaign, pairs, options, first)
 }

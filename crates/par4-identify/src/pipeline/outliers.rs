@@ -40,7 +40,10 @@ use std::collections::HashMap;
 
 use faer::{Accum, MatMut, MatRef, Par};
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
-use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT, Pose};
+use par4_model::{
+    EXTENDED_PARAMETER_COUNT, Geometry, Joints, Kinematics, PARAMETER_COUNT,
+    ParallelogramKinematics, Pose,
+};
 use rayon::prelude::*;
 
 use super::distances::resolve_distances;
@@ -209,7 +212,7 @@ impl<'a> Leverage<'a> {
     /// count as uncertainty of every offset and inflate the statistic's denominator.
     ///
     /// The rows are stacked (3 per shot) so that S~ C is one matrix product.
-    fn spreads(&self, poses: &[Pose], inliers: &[usize]) -> Spreads {
+    fn spreads(&self, poses: &[Pose], model: &[[f64; 3]], inliers: &[usize]) -> Spreads {
         let n = self.columns.len();
         let rows = poses.len();
         let mut s = vec![0.0; rows * 3 * n];
@@ -221,10 +224,11 @@ impl<'a> Leverage<'a> {
                     self.sensitivity_into(k, &poses[k], out);
                 }
             });
-        let centroid = inliers.iter().fold(Vector3::zeros(), |sum, &k| {
-            sum + Vector3::from(poses[k].position())
-        }) / inliers.len().max(1) as f64;
-        let arm = |k: usize| Vector3::from(poses[k].position()) - centroid;
+        let centroid = inliers
+            .iter()
+            .fold(Vector3::zeros(), |sum, &k| sum + Vector3::from(model[k]))
+            / inliers.len().max(1) as f64;
+        let arm = |k: usize| Vector3::from(model[k]) - centroid;
         let rigid = |k: usize| -> SMatrix<f64, 3, 6> {
             let mut g = SMatrix::<f64, 3, 6>::zeros();
             g.fixed_view_mut::<3, 3>(0, 0)
@@ -377,6 +381,7 @@ impl Deletion<'_, '_> {
     fn statistics(
         &self,
         poses: &[Pose],
+        model: &[[f64; 3]],
         points: &[[f64; 3]],
         offsets: &[Vector3<f64>],
         factors: &[Option<nalgebra::Cholesky<f64, nalgebra::U3>>],
@@ -425,7 +430,7 @@ impl Deletion<'_, '_> {
         }
         let deletions: Vec<Option<DeletedFit>> = deleted_sets
             .par_iter()
-            .map(|deleted| self.deleted_fit(deleted, poses, points, &sensitivity))
+            .map(|deleted| self.deleted_fit(deleted, model, points, &sensitivity))
             .collect();
 
         // Each offset and its motion with the geometry, whitened by its covariance once
@@ -543,7 +548,7 @@ impl Deletion<'_, '_> {
     fn deleted_fit<'s>(
         &self,
         deleted: &[usize],
-        poses: &[Pose],
+        model: &[[f64; 3]],
         points: &[[f64; 3]],
         sensitivity: &impl Fn(usize) -> &'s [f64],
     ) -> Option<DeletedFit> {
@@ -558,15 +563,15 @@ impl Deletion<'_, '_> {
             let (a, b) = leverage.pairs[i];
             shots[2 * j] = a;
             shots[2 * j + 1] = b;
-            let pa = Vector3::from(poses[a].position());
-            let pb = Vector3::from(poses[b].position());
-            let model = (pa - pb).norm();
+            let pa = Vector3::from(model[a]);
+            let pb = Vector3::from(model[b]);
+            let distance = (pa - pb).norm();
             let measured = point_distance(points[a], points[b]);
-            if !(model > 0.0) {
+            if !(distance > 0.0) {
                 continue;
             }
-            let u = (pa - pb) / model;
-            let r = model - measured;
+            let u = (pa - pb) / distance;
+            let r = distance - measured;
             let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
             let (sa, sb) = (sensitivity(a), sensitivity(b));
             for (c, to) in rows_d[j][..n].iter_mut().enumerate() {
@@ -642,28 +647,63 @@ fn moved_offset(e: Vector3<f64>, unabsorbed: &[f64], dx: &[f64]) -> Vector3<f64>
     Vector3::from_fn(|a, _| e[a] + dot(&unabsorbed[a * n..(a + 1) * n], dx))
 }
 
+/// The measured point of each pose: B'_0 of the pose with perfect parallelograms, the
+/// reflector (which turns with the plate) of the closure of `reflector`'s model and joints
+/// otherwise; NaN where that closure cannot be solved.
+fn model_points(
+    poses: &[Pose],
+    reflector: Option<(&ParallelogramKinematics, &[Joints])>,
+) -> Vec<[f64; 3]> {
+    match reflector {
+        None => poses.iter().map(Pose::position).collect(),
+        Some((model, joints)) => poses
+            .par_iter()
+            .zip(joints)
+            .with_min_len(ROWS_PER_TASK)
+            .map(|(pose, q)| {
+                if !pose.x.is_finite() {
+                    return [f64::NAN; 3];
+                }
+                model
+                    .fkm(q, pose)
+                    .map_or([f64::NAN; 3], |plate| model.reflector_point(&plate))
+            })
+            .collect(),
+    }
+}
+
 /// The outlier statistic of every row with a finite pose: registration and scale come from
 /// the rows with `in_fit` set, the offsets of the others are measured against them. None when
-/// too few rows are in the fit or they cannot be registered (collinear points).
+/// too few rows are in the fit or they cannot be registered (collinear points). `reflector`
+/// is the model with non-perfect parallelograms and the joints, when the geometry has them.
 fn evidence(
     points: &[[f64; 3]],
     poses: &[Pose],
+    reflector: Option<(&ParallelogramKinematics, &[Joints])>,
     in_fit: &[bool],
     leverage: Option<&Leverage<'_>>,
 ) -> Option<Evidence> {
+    let model = model_points(poses, reflector);
+    // A row whose measured point cannot be evaluated is not judged.
+    let mut poses = poses.to_vec();
+    for (pose, point) in poses.iter_mut().zip(&model) {
+        if !point[0].is_finite() {
+            *pose = NAN_POSE;
+        }
+    }
+    let poses = poses.as_slice();
     let fit: Vec<usize> = (0..poses.len())
         .filter(|&k| in_fit[k] && poses[k].x.is_finite())
         .collect();
     if fit.len() < MIN_TESTED_SHOTS {
         return None;
     }
-    let offset = |transform: &RigidTransform, k: usize| {
-        point_distance(transform.apply(poses[k].position()), points[k])
-    };
+    let offset =
+        |transform: &RigidTransform, k: usize| point_distance(transform.apply(model[k]), points[k]);
     let mut inliers = fit.clone();
     let mut round = 0;
     let (transform, scale_mm) = loop {
-        let from: Vec<[f64; 3]> = inliers.iter().map(|&k| poses[k].position()).collect();
+        let from: Vec<[f64; 3]> = inliers.iter().map(|&k| model[k]).collect();
         let to: Vec<[f64; 3]> = inliers.iter().map(|&k| points[k]).collect();
         let transform = register_points(&from, &to).ok()?.transform;
         let offsets: Vec<f64> = fit.iter().map(|&k| offset(&transform, k)).collect();
@@ -693,7 +733,7 @@ fn evidence(
     // part the uncertainty of the geometry explains is discounted, at the poses where it is
     // large. The geometry error a bad shot causes lies in those same poorly determined
     // directions, so this also discounts what it does to the good shots.
-    let spreads = leverage.map(|l| l.spreads(poses, &inliers));
+    let spreads = leverage.map(|l| l.spreads(poses, &model, &inliers));
     let rows = poses.len();
     let mut offsets = vec![Vector3::zeros(); rows];
     let mut factors = vec![None; rows];
@@ -702,7 +742,7 @@ fn evidence(
             let Some(spreads) = spreads.as_ref().filter(|_| offset_mm[k].is_finite()) else {
                 return offset_mm[k];
             };
-            let seen = transform.apply(poses[k].position());
+            let seen = transform.apply(model[k]);
             let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
             let e_robot = transform.rotation.transpose() * e;
             offsets[k] = e_robot;
@@ -725,8 +765,8 @@ fn evidence(
     };
     let mut statistic: Vec<f64> = normalised.iter().map(|d| d / scale_mm).collect();
     if let (Some(leverage), Some(spreads)) = (leverage, spreads.as_ref()) {
-        let deleted =
-            Deletion { leverage, spreads }.statistics(poses, points, &offsets, &factors, in_fit);
+        let deleted = Deletion { leverage, spreads }
+            .statistics(poses, &model, points, &offsets, &factors, in_fit);
         // A shot in few distances is judged as a prediction of the fit without them: the
         // externally studentised statistic, chi(3)-like on clean data like the other. After
         // a robust fit, which has already down-weighted a bad shot's distance instead of
@@ -837,7 +877,14 @@ pub(crate) fn test_shots(
         // the deletions, so those of the shots in the fit are as without them): the
         // readmission and the record below need them.
         let judged = judged_poses(campaign, current, &left_out, &last_poses);
-        let Some(ev) = evidence(campaign.points(), &judged, &in_fit, leverage.as_ref()) else {
+        let reflector = reflector_model(current);
+        let Some(ev) = evidence(
+            campaign.points(),
+            &judged,
+            reflector.as_ref().map(|m| (m, campaign.joints())),
+            &in_fit,
+            leverage.as_ref(),
+        ) else {
             break;
         };
         let Some(worst) = (0..rows)
@@ -963,6 +1010,16 @@ fn judged_poses(
     poses
 }
 
+/// The model with non-perfect parallelograms of `result`'s geometry, when it has a
+/// `[parallelogram]` section: its measured points are the reflector's.
+fn reflector_model(result: &Identified) -> Option<ParallelogramKinematics> {
+    let geometry = &result.identification.geometry;
+    geometry
+        .parallelogram
+        .is_some()
+        .then(|| geometry.parallelogram_kinematics())
+}
+
 /// True when the inverse formulation left out misfits of its own, which [`record`] judges
 /// with the shots the test left out.
 fn has_misfits(result: &Identified) -> bool {
@@ -1075,7 +1132,14 @@ fn record(
                 options.formulation,
                 options.solver.loss,
             );
-            let Some(ev) = evidence(campaign.points(), &poses, &in_fit, leverage.as_ref()) else {
+            let reflector = reflector_model(result);
+            let Some(ev) = evidence(
+                campaign.points(),
+                &poses,
+                reflector.as_ref().map(|m| (m, campaign.joints())),
+                &in_fit,
+                leverage.as_ref(),
+            ) else {
                 return;
             };
             ev
@@ -1592,7 +1656,8 @@ mod tests {
             let mut in_fit = vec![true; rows];
             in_fit[30] = false;
             let inliers: Vec<usize> = (0..rows).filter(|&k| k != 30 && k != 61).collect();
-            let stacked = leverage.spreads(poses, &inliers);
+            let model: Vec<[f64; 3]> = poses.iter().map(Pose::position).collect();
+            let stacked = leverage.spreads(poses, &model, &inliers);
             let reference = leverage.reference_spreads(poses, &inliers);
             let close = |a: f64, b: f64, what: &str| {
                 assert!(
@@ -1641,7 +1706,14 @@ mod tests {
                 leverage: &leverage,
                 spreads: &reference,
             };
-            let fast = deletion.statistics(poses, campaign.points(), &offsets, &factors, &in_fit);
+            let fast = deletion.statistics(
+                poses,
+                &model,
+                campaign.points(),
+                &offsets,
+                &factors,
+                &in_fit,
+            );
             let slow = deletion.reference_statistics(
                 poses,
                 campaign.points(),
@@ -1742,7 +1814,7 @@ mod tests {
         points[17][1] += 2.0;
         points[42][0] -= 1.5;
         let in_fit = vec![true; poses.len()];
-        let ev = evidence(&points, &poses, &in_fit, None).expect("enough shots");
+        let ev = evidence(&points, &poses, None, &in_fit, None).expect("enough shots");
         // The noise pattern has an rms of about 0.01 mm per coordinate.
         assert!(
             (0.004..0.015).contains(&ev.scale_mm),
@@ -1775,7 +1847,7 @@ mod tests {
         let mut in_fit = vec![true; poses.len()];
         in_fit[5] = false;
         in_fit[6] = false;
-        let ev = evidence(&points, &poses, &in_fit, None).expect("enough shots");
+        let ev = evidence(&points, &poses, None, &in_fit, None).expect("enough shots");
         assert!((ev.offset_mm[5] - 3.0).abs() < 0.05);
         assert!(ev.statistic[6] < 4.0);
     }
@@ -1784,7 +1856,8 @@ mod tests {
     fn noise_free_shots_are_judged_against_the_floor() {
         let (poses, _, frame) = grid();
         let points: Vec<[f64; 3]> = poses.iter().map(|p| frame.apply(p.position())).collect();
-        let ev = evidence(&points, &poses, &vec![true; poses.len()], None).expect("enough shots");
+        let ev =
+            evidence(&points, &poses, None, &vec![true; poses.len()], None).expect("enough shots");
         assert_eq!(ev.scale_mm, SCALE_FLOOR_MM);
         assert!(ev.statistic.iter().all(|&t| t < 1e-3), "{:?}", ev.statistic);
     }
@@ -1794,6 +1867,6 @@ mod tests {
         let (poses, points, _) = grid();
         let mut in_fit = vec![false; poses.len()];
         in_fit[..MIN_TESTED_SHOTS - 1].fill(true);
-        assert!(evidence(&points, &poses, &in_fit, None).is_none());
+        assert!(evidence(&points, &poses, None, &in_fit, None).is_none());
     }
 }

@@ -135,7 +135,7 @@ fn nominal_with_perfect_parallelograms() -> Geometry {
         .unwrap()
 }
 
-/// The options of these tests: the outlier test models B'_0, not the reflector.
+/// The options of these tests: the identification alone, without the outlier test.
 fn options_for(selection: ParameterSelection) -> IdentifyOptions {
     IdentifyOptions {
         selection,
@@ -349,10 +349,6 @@ fn invisible_combinations_are_named_and_refused() {
     assert!(matches!(
         identify(&nominal, &campaign, &pairs, &inverse),
         Err(IdentifyError::DefectsNotModelled { .. })
-    ));
-    assert!(matches!(
-        identify(&nominal, &campaign, &pairs, &IdentifyOptions { selection: visible, ..IdentifyOptions::default() }),
-        Err(IdentifyError::DefectsNotModelled { what }) if what == "the outlier test"
     ));
 }
 
@@ -637,4 +633,99 @@ fn positions_identify_the_defects() {
     );
     assert!(found.identification.after.rms_mm < 1e-6);
     assert!(worst < 1e-5, "worst {worst}");
+}
+
+/// The outlier test judges each shot's reflector (which turns with the plate) when the geometry
+/// has parallelograms: on a robot with defects identified with the visible defects (all pairs),
+/// and on a robot with perfect parallelograms identified with the paper's 22 (consecutive
+/// pairs), shots moved by 1.5 to 2.5 mm are found and left out by the default test, no other
+/// shot is, and the result is that of the campaign without them.
+#[test]
+fn bad_shots_are_left_out_on_a_robot_with_defects() {
+    let mut rng = common::rng(29);
+    let with_defects = Geometry::par4_nominal()
+        .with_parallelogram(Some(random_defects(
+            &mut rng,
+            &perfect_fixture_parallelograms(),
+            0.05,
+        )))
+        .unwrap();
+    let nominal = nominal_with_perfect_parallelograms();
+    for (truth, selection, pairs) in [
+        (
+            &with_defects,
+            paper_and_visible_defects(),
+            PairSelection::All,
+        ),
+        (
+            &nominal,
+            ParameterSelection::paper_default(),
+            PairSelection::Consecutive,
+        ),
+    ] {
+        let (joints, clean) = campaign_with_defects(&mut rng, truth, 120, NOISE_MM);
+        let bad = [9, 40, 77, 111];
+        let mut points = clean.clone();
+        for &row in &bad {
+            let size = rng.random_range(1.5..2.5);
+            let direction: [f64; 3] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let norm = direction.iter().map(|d| d * d).sum::<f64>().sqrt();
+            for c in 0..3 {
+                points[row][c] += size * direction[c] / norm;
+            }
+        }
+        let pairs = pairs.pairs(joints.len()).unwrap();
+        let spoiled = Campaign::new(joints.clone(), points).unwrap();
+        let options = IdentifyOptions {
+            selection: selection.clone(),
+            ..IdentifyOptions::default()
+        };
+        let found = identify(&nominal, &spoiled, &pairs, &options)
+            .unwrap()
+            .identification;
+        let mut left_out: Vec<usize> = found.outliers.iter().map(|o| o.index).collect();
+        left_out.sort_unstable();
+        assert_eq!(left_out, bad, "{} parameters", selection.len());
+        // The same campaign without the bad shots, identified without the test.
+        let kept: Vec<usize> = (0..joints.len()).filter(|k| !bad.contains(k)).collect();
+        let without = Campaign::new(
+            kept.iter().map(|&k| joints[k]).collect(),
+            kept.iter().map(|&k| clean[k]).collect(),
+        )
+        .unwrap();
+        let kept_pairs: Vec<(usize, usize)> = pairs
+            .iter()
+            .filter_map(|&(a, b)| {
+                Some((
+                    kept.iter().position(|&k| k == a)?,
+                    kept.iter().position(|&k| k == b)?,
+                ))
+            })
+            .collect();
+        let reference = identify(
+            &nominal,
+            &without,
+            &kept_pairs,
+            &options_for(selection.clone()),
+        )
+        .unwrap()
+        .identification;
+        let (x, y) = (
+            selection.extract(&found.geometry),
+            selection.extract(&reference.geometry),
+        );
+        for (i, (a, b)) in x.iter().zip(&y).enumerate() {
+            let std = reference.uncertainty.std[i];
+            assert!(
+                (a - b).abs() <= 0.3 * std + 1e-9,
+                "{}: {a} against {b} without the bad shots (std {std})",
+                selection.names()[i]
+            );
+        }
+        assert!(
+            found.after.rms_mm < 1.5 * NOISE_MM * 2f64.sqrt(),
+            "rms {} mm",
+            found.after.rms_mm
+        );
+    }
 }
