@@ -24,6 +24,8 @@ pub struct ParameterSelection {
     columns: Vec<SelectedColumn>,
     /// `columns[c].index`, kept as a slice for [`Self::indices`].
     indices: Vec<usize>,
+    /// Whether some column is a tied pair: without one, [`Self::project`] is a plain gather.
+    has_tied: bool,
 }
 
 /// One unknown: the entry `index` of the extended vector, and `tied` set to the same value.
@@ -115,6 +117,7 @@ impl ParameterSelection {
     fn of_columns(columns: Vec<SelectedColumn>) -> Self {
         Self {
             indices: columns.iter().map(|c| c.index).collect(),
+            has_tied: columns.iter().any(|c| c.tied.is_some()),
             columns,
         }
     }
@@ -338,6 +341,15 @@ impl ParameterSelection {
     /// [`SELECTABLE_PARAMETER_COUNT`] with the defects): a tied pair's column is the sum of
     /// its two entries' (chain rule). Writes `out[..self.len()]`.
     pub fn project(&self, full: &[f64], out: &mut [f64]) {
+        // The mode tracker projects four rows per point at every accepted iterate: without a
+        // tied pair the projection is a gather through the index slice, with no branch per
+        // entry.
+        if !self.has_tied {
+            for (o, &index) in out.iter_mut().zip(&self.indices) {
+                *o = full[index];
+            }
+            return;
+        }
         for (o, c) in out.iter_mut().zip(&self.columns) {
             *o = full[c.index] + c.tied.map_or(0.0, |t| full[t]);
         }
@@ -382,6 +394,23 @@ mod tests {
         let mut out = vec![0.0; s.len()];
         s.project(&full, &mut out);
         assert_eq!(&out[22..], &[3.0, 5.0]);
+    }
+
+    #[test]
+    fn projection_without_a_tied_pair_takes_each_selected_entry() {
+        let full: Vec<f64> = (0..EXTENDED_PARAMETER_COUNT)
+            .map(|i| 1.0 + i as f64 * 0.5)
+            .collect();
+        for s in [
+            ParameterSelection::paper_default(),
+            ParameterSelection::all(),
+            ParameterSelection::from_names(&["arm0", "h", "tilt2"]).unwrap(),
+        ] {
+            let mut out = vec![f64::NAN; s.len()];
+            s.project(&full, &mut out);
+            let expected: Vec<f64> = s.indices().iter().map(|&i| full[i]).collect();
+            assert_eq!(out, expected);
+        }
     }
 
     #[test]
