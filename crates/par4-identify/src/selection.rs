@@ -354,6 +354,29 @@ impl ParameterSelection {
             *o = full[c.index] + c.tied.map_or(0.0, |t| full[t]);
         }
     }
+
+    /// [`Self::project`] of the four rows of a pose sensitivity (x, y, z, theta over the
+    /// first `C` entries of the extended vector) into `out`, row-major with `self.len()`
+    /// columns: one pass over the selected columns for all four rows, which the mode tracker
+    /// runs for every point at every accepted iterate.
+    pub(crate) fn project_rows<const C: usize>(&self, full: &[[f64; C]; 4], out: &mut [f64]) {
+        let n = self.len();
+        if self.has_tied {
+            for (row, o) in full.iter().zip(out.chunks_exact_mut(n)) {
+                self.project(row, o);
+            }
+            return;
+        }
+        let (o0, rest) = out.split_at_mut(n);
+        let (o1, rest) = rest.split_at_mut(n);
+        let (o2, o3) = rest.split_at_mut(n);
+        for (c, &index) in self.indices.iter().enumerate() {
+            o0[c] = full[0][index];
+            o1[c] = full[1][index];
+            o2[c] = full[2][index];
+            o3[c] = full[3][index];
+        }
+    }
 }
 
 #[cfg(test)]
@@ -410,6 +433,27 @@ mod tests {
             s.project(&full, &mut out);
             let expected: Vec<f64> = s.indices().iter().map(|&i| full[i]).collect();
             assert_eq!(out, expected);
+        }
+    }
+
+    #[test]
+    fn four_rows_project_as_each_row_does() {
+        let full: [[f64; EXTENDED_PARAMETER_COUNT]; 4] =
+            std::array::from_fn(|r| std::array::from_fn(|c| (r * 100 + c) as f64 * 0.25 - 3.0));
+        for s in [
+            ParameterSelection::paper_default(),
+            ParameterSelection::extended_default(),
+            ParameterSelection::all(),
+            ParameterSelection::from_names(&["arm0", "h", "tilt2"]).unwrap(),
+        ] {
+            let n = s.len();
+            let mut together = vec![f64::NAN; 4 * n];
+            s.project_rows(&full, &mut together);
+            let mut one_by_one = vec![f64::NAN; 4 * n];
+            for (row, out) in full.iter().zip(one_by_one.chunks_exact_mut(n)) {
+                s.project(row, out);
+            }
+            assert_eq!(together, one_by_one);
         }
     }
 

@@ -277,15 +277,11 @@ impl ModeTracker {
             if extended {
                 let mut full = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
                 model.pose_sensitivity_extended_into(&poses[i], &joints[i], &mut full)?;
-                for (r, row) in full.iter().enumerate() {
-                    selection.project(row, &mut s[r * n..(r + 1) * n]);
-                }
+                selection.project_rows(&full, s);
             } else {
                 let mut full = [[0.0; PARAMETER_COUNT]; 4];
                 model.pose_sensitivity_into(&poses[i], &joints[i], &mut full)?;
-                for (r, row) in full.iter().enumerate() {
-                    selection.project(row, &mut s[r * n..(r + 1) * n]);
-                }
+                selection.project_rows(&full, s);
             }
             Ok::<(), par4_model::ModelError>(())
         };
