@@ -336,14 +336,30 @@ fn offset_point(p: [f64; 3], offset: [f64; 3]) -> [f64; 3] {
 
 /// The first-order motion dx = (dx/dK) (x - x_accepted) of a row's pose (X, Y, Z, theta), from
 /// its sensitivity rows (row-major, n = x.len() columns; rows past the fourth are ignored).
+///
+/// The four rows are walked side by side, column by column: each motion entry is summed in
+/// column order, as a plain loop over the columns would, without an index computation per
+/// entry (this runs for every point at every trial geometry).
 fn predicted_motion(sensitivity: &[f64], x: &[f64], accepted_x: &[f64]) -> [f64; 4] {
     let n = x.len();
+    let (row_x, rest) = sensitivity.split_at(n);
+    let (row_y, rest) = rest.split_at(n);
+    let (row_z, rest) = rest.split_at(n);
+    let row_theta = &rest[..n];
     let mut motion = [0.0; 4];
-    for (c, (&xc, &ac)) in x.iter().zip(accepted_x).enumerate() {
+    for (((((&xc, &ac), &sx), &sy), &sz), &st) in x
+        .iter()
+        .zip(accepted_x)
+        .zip(row_x)
+        .zip(row_y)
+        .zip(row_z)
+        .zip(row_theta)
+    {
         let d = xc - ac;
-        for (r, m) in motion.iter_mut().enumerate() {
-            *m += sensitivity[r * n + c] * d;
-        }
+        motion[0] += sx * d;
+        motion[1] += sy * d;
+        motion[2] += sz * d;
+        motion[3] += st * d;
     }
     motion
 }
@@ -367,5 +383,44 @@ fn no_branch_jump(
             off_mm: correction,
             allowed_mm: allowed,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::predicted_motion;
+
+    /// The motion as the sum over the columns, entry by entry through the row-major index.
+    fn motion_by_index(sensitivity: &[f64], x: &[f64], accepted_x: &[f64]) -> [f64; 4] {
+        let n = x.len();
+        let mut motion = [0.0; 4];
+        for c in 0..n {
+            let d = x[c] - accepted_x[c];
+            for (r, m) in motion.iter_mut().enumerate() {
+                *m += sensitivity[r * n + c] * d;
+            }
+        }
+        motion
+    }
+
+    #[test]
+    fn predicted_motion_is_the_column_sum_of_the_first_four_rows() {
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        // Four rows (the paper's path) and seven (the plate path's state rows), several widths.
+        for (n, rows) in [(1, 4), (22, 4), (24, 7), (46, 7)] {
+            let sensitivity: Vec<f64> = (0..rows * n).map(|_| 50.0 * next()).collect();
+            let x: Vec<f64> = (0..n).map(|_| 300.0 * next()).collect();
+            let accepted_x: Vec<f64> = x.iter().map(|v| v + 1e-3 * next()).collect();
+            let got = predicted_motion(&sensitivity, &x, &accepted_x);
+            let want = motion_by_index(&sensitivity, &x, &accepted_x);
+            assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "n = {n}");
+            assert!(got.iter().any(|&m| m != 0.0));
+        }
     }
 }
