@@ -158,44 +158,12 @@ impl<'a> DistanceProblem<'a> {
                 }
             })
             .collect();
-        // C_a = sum_k G_k,a^T J_k, per point a three rows of n (row-major). The rows of J are
-        // gathered a block of pairs at a time from its columns (as `jacobian` writes them), so
-        // that every update is a contiguous run of n entries. Once per solve, so on the heap:
-        // n is up to the selectable count with the defects.
+        // C_a = sum_k G_k,a^T J_k, per point a three rows of n (row-major), by `point_rows`.
+        // Once per solve, so on the heap: n is up to the selectable count with the defects.
         let stride = n.max(1);
         let rows = 3 * self.points.len();
         let mut c = vec![0.0; rows * stride];
-        let mut block_buffer = vec![0.0; PAIRS_PER_BLOCK * stride];
-        for (block, (pairs, directions)) in self
-            .pairs
-            .chunks(PAIRS_PER_BLOCK)
-            .zip(measured_directions.chunks(PAIRS_PER_BLOCK))
-            .enumerate()
-        {
-            let start = block * PAIRS_PER_BLOCK;
-            for j in 0..n {
-                let column = jacobian.col(j).subrows(start, pairs.len());
-                for (row, &value) in block_buffer.chunks_exact_mut(stride).zip(column.iter()) {
-                    row[j] = value;
-                }
-            }
-            for ((&(a, b), w), row) in pairs
-                .iter()
-                .zip(directions)
-                .zip(block_buffer.chunks_exact(stride))
-            {
-                for (r, &wr) in w.iter().enumerate() {
-                    let at_a = (3 * a + r) * stride;
-                    for (entry, &v) in c[at_a..at_a + n].iter_mut().zip(row) {
-                        *entry += wr * v;
-                    }
-                    let at_b = (3 * b + r) * stride;
-                    for (entry, &v) in c[at_b..at_b + n].iter_mut().zip(row) {
-                        *entry -= wr * v;
-                    }
-                }
-            }
-        }
+        point_rows(self.pairs, &measured_directions, jacobian, n, &mut c);
         // J^T G G^T J = C^T C = sum_a C_a^T C_a: the lower triangle by one product, mirrored.
         let c = MatRef::from_row_major_slice_with_stride(&c, rows, n, stride);
         let mut lower = Mat::<f64>::zeros(n, n);
@@ -332,9 +300,52 @@ impl LeastSquaresProblem for DistanceProblem<'_> {
     }
 }
 
+/// Whether the per-pair loops below may run with AVX2: their entries are independent, so the
+/// wider vectors only do more of them at once (no fused multiply-add, no change of order: the
+/// same bits as the portable build). Detected once and cached by the standard library.
+#[cfg(target_arch = "x86_64")]
+fn wide_vectors() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
 /// The Jacobian rows u^T (dp_a/dK - dp_b/dK) of every pair into `jacobian`, through a
 /// row-major buffer of `PAIRS_PER_BLOCK` rows of `W` >= n entries on the stack.
 fn write_rows<const W: usize>(
+    all_pairs: &[(usize, usize)],
+    all_directions: &[[f64; 3]],
+    tracker: &ModeTracker,
+    n: usize,
+    jacobian: MatMut<'_, f64>,
+) -> Result<(), EvaluationFailed> {
+    #[cfg(target_arch = "x86_64")]
+    if wide_vectors() {
+        // SAFETY: the processor has AVX2 (checked just above), all that the function enables.
+        #[allow(unsafe_code)]
+        return unsafe { write_rows_avx2::<W>(all_pairs, all_directions, tracker, n, jacobian) };
+    }
+    write_rows_portable::<W>(all_pairs, all_directions, tracker, n, jacobian)
+}
+
+/// [`write_rows_portable`] compiled with AVX2.
+///
+/// # Safety
+/// The processor must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+unsafe fn write_rows_avx2<const W: usize>(
+    all_pairs: &[(usize, usize)],
+    all_directions: &[[f64; 3]],
+    tracker: &ModeTracker,
+    n: usize,
+    jacobian: MatMut<'_, f64>,
+) -> Result<(), EvaluationFailed> {
+    write_rows_portable::<W>(all_pairs, all_directions, tracker, n, jacobian)
+}
+
+/// [`write_rows`] in the instructions of the build's target.
+#[inline(always)]
+fn write_rows_portable<const W: usize>(
     all_pairs: &[(usize, usize)],
     all_directions: &[[f64; 3]],
     tracker: &ModeTracker,
@@ -348,19 +359,12 @@ fn write_rows<const W: usize>(
         .enumerate()
     {
         for ((row, &(a, b)), u) in rows.iter_mut().zip(pairs).zip(directions) {
-            let (sa, sb) = (tracker.sensitivity(a), tracker.sensitivity(b));
-            let (xa, rest) = sa.split_at(n);
-            let (ya, za) = rest.split_at(n);
-            let (xb, rest) = sb.split_at(n);
-            let (yb, zb) = rest.split_at(n);
-            let differences = xa
-                .iter()
-                .zip(xb)
-                .zip(ya.iter().zip(yb))
-                .zip(za.iter().zip(zb));
-            for (entry, (((xa, xb), (ya, yb)), (za, zb))) in row[..n].iter_mut().zip(differences) {
-                *entry = u[0] * (xa - xb) + u[1] * (ya - yb) + u[2] * (za - zb);
-            }
+            pair_row(
+                &mut row[..n],
+                tracker.sensitivity(a),
+                tracker.sensitivity(b),
+                *u,
+            );
         }
         let start = block * PAIRS_PER_BLOCK;
         for c in 0..n {
@@ -376,6 +380,118 @@ fn write_rows<const W: usize>(
         }
     }
     Ok(())
+}
+
+/// One pair's Jacobian row u^T (dp_a/dK - dp_b/dK) into `row` (n entries), from the
+/// sensitivity rows x, y, z of its two points (`sa`, `sb`, row-major with n columns).
+///
+/// Every slice is cut to n first and the entries are indexed in one counted loop, so that the
+/// loop vectorises; a chain of six zipped iterators here stayed scalar, at about 15
+/// instructions per entry, the largest share of a Jacobian of all pairs.
+#[inline(always)]
+fn pair_row(row: &mut [f64], sa: &[f64], sb: &[f64], u: [f64; 3]) {
+    let n = row.len();
+    let (xa, ya, za) = (&sa[..n], &sa[n..2 * n], &sa[2 * n..3 * n]);
+    let (xb, yb, zb) = (&sb[..n], &sb[n..2 * n], &sb[2 * n..3 * n]);
+    for c in 0..n {
+        row[c] = u[0] * (xa[c] - xb[c]) + u[1] * (ya[c] - yb[c]) + u[2] * (za[c] - zb[c]);
+    }
+}
+
+/// C = G^T J of the point-noise coupling into `c` (zeroed, per point three rows of
+/// `stride` >= n entries, row-major): C_a = sum over the pairs k of a of +-w_k J_k, with w_k the
+/// measured unit vector of pair k (`directions`) and J_k its row of `jacobian`.
+fn point_rows(
+    pairs: &[(usize, usize)],
+    directions: &[[f64; 3]],
+    jacobian: MatRef<'_, f64>,
+    n: usize,
+    c: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if wide_vectors() {
+        // SAFETY: the processor has AVX2 (checked just above), all that the function enables.
+        #[allow(unsafe_code)]
+        unsafe {
+            point_rows_avx2(pairs, directions, jacobian, n, c)
+        };
+        return;
+    }
+    point_rows_portable(pairs, directions, jacobian, n, c);
+}
+
+/// [`point_rows_portable`] compiled with AVX2.
+///
+/// # Safety
+/// The processor must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+unsafe fn point_rows_avx2(
+    pairs: &[(usize, usize)],
+    directions: &[[f64; 3]],
+    jacobian: MatRef<'_, f64>,
+    n: usize,
+    c: &mut [f64],
+) {
+    point_rows_portable(pairs, directions, jacobian, n, c);
+}
+
+/// [`point_rows`] in the instructions of the build's target. The rows of J are gathered a
+/// block of pairs at a time from its columns (as `jacobian` writes them), so that every update
+/// is a contiguous run of n entries.
+#[inline(always)]
+fn point_rows_portable(
+    pairs: &[(usize, usize)],
+    directions: &[[f64; 3]],
+    jacobian: MatRef<'_, f64>,
+    n: usize,
+    c: &mut [f64],
+) {
+    let stride = n.max(1);
+    let mut block_buffer = vec![0.0; PAIRS_PER_BLOCK * stride];
+    for (block, (pairs, directions)) in pairs
+        .chunks(PAIRS_PER_BLOCK)
+        .zip(directions.chunks(PAIRS_PER_BLOCK))
+        .enumerate()
+    {
+        let start = block * PAIRS_PER_BLOCK;
+        for j in 0..n {
+            let column = jacobian.col(j).subrows(start, pairs.len());
+            for (row, &value) in block_buffer.chunks_exact_mut(stride).zip(column.iter()) {
+                row[j] = value;
+            }
+        }
+        for ((&(a, b), w), row) in pairs
+            .iter()
+            .zip(directions)
+            .zip(block_buffer.chunks_exact(stride))
+        {
+            for (r, &wr) in w.iter().enumerate() {
+                let at_a = (3 * a + r) * stride;
+                accumulate_scaled(&mut c[at_a..at_a + n], row, wr, true);
+                let at_b = (3 * b + r) * stride;
+                accumulate_scaled(&mut c[at_b..at_b + n], row, wr, false);
+            }
+        }
+    }
+}
+
+/// `target += scale * source` (`add`) or `target -= scale * source`, entry by entry: a
+/// separate function so that the two slices, which come from different buffers, are known not
+/// to overlap and the loop vectorises.
+#[inline(always)]
+fn accumulate_scaled(target: &mut [f64], source: &[f64], scale: f64, add: bool) {
+    let source = &source[..target.len()];
+    if add {
+        for (t, &v) in target.iter_mut().zip(source) {
+            *t += scale * v;
+        }
+    } else {
+        for (t, &v) in target.iter_mut().zip(source) {
+            *t -= scale * v;
+        }
+    }
 }
 
 /// The point-noise coupling of this problem, proven here rather than in `point_noise` so that
@@ -521,6 +637,104 @@ mod point_noise_tests {
                     (a - b).abs() <= 1e-12 * scale,
                     "({}, {}): {a} from the Jacobian, {b} from the sensitivities", k / n, k % n
                 );
+            }
+        }
+    }
+}
+
+/// The per-pair loops compiled with AVX2 give the bits of the portable build.
+#[cfg(test)]
+mod wide_vector_tests {
+    use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Pose};
+    use proptest::prelude::*;
+
+    use super::{DistanceProblem, point_rows, point_rows_portable, write_rows_portable};
+    use crate::solver::LeastSquaresProblem;
+    use crate::{Campaign, ParameterSelection};
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(12))]
+
+        /// The Jacobian the problem writes (through the AVX2 loops where the processor has
+        /// them) and C = G^T J of the point-noise coupling equal, bit for bit, the portable
+        /// loops' on the same data, for consecutive and all pairs and for the paper's and the
+        /// full selection.
+        #[test]
+        fn wide_loops_give_the_portable_bits(
+            offsets in proptest::collection::vec(
+                (-120.0..120.0f64, -120.0..120.0f64, -60.0..60.0f64, -20.0..20.0f64,
+                 -0.05..0.05f64, -0.05..0.05f64, -0.05..0.05f64),
+                9,
+            ),
+            all in any::<bool>(),
+            full in any::<bool>(),
+        ) {
+            #[cfg(target_arch = "x86_64")]
+            if !super::wide_vectors() {
+                eprintln!("no AVX2 on this processor: the dispatched loops are the portable ones");
+            }
+            let geometry = Geometry::par4_nominal();
+            let model = geometry.kinematics();
+            let poses: Vec<Pose> = offsets
+                .iter()
+                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
+                .collect();
+            let joints = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+            let points: Vec<[f64; 3]> = poses
+                .iter()
+                .zip(&offsets)
+                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
+                .collect();
+            let campaign = Campaign::new(joints, points.clone()).unwrap();
+            let count = offsets.len();
+            let pairs: Vec<(usize, usize)> = if all {
+                (0..count).flat_map(|a| (a + 1..count).map(move |b| (a, b))).collect()
+            } else {
+                (0..count - 1).map(|k| (k, k + 1)).collect()
+            };
+            let selection = if full {
+                ParameterSelection::all()
+            } else {
+                ParameterSelection::paper_default()
+            };
+            let n = selection.len();
+            let mut problem = DistanceProblem::new(&geometry, &selection, &campaign, poses, &pairs);
+            let x = selection.extract(&geometry);
+            let mut residuals = vec![0.0; pairs.len()];
+            let mut dispatched = faer::Mat::<f64>::zeros(pairs.len(), n);
+            problem.residuals(&x, &mut residuals).unwrap();
+            problem.jacobian(&x, dispatched.as_mut()).unwrap();
+            let mut portable = faer::Mat::<f64>::zeros(pairs.len(), n);
+            write_rows_portable::<EXTENDED_PARAMETER_COUNT>(
+                &pairs,
+                &problem.directions,
+                &problem.tracker,
+                n,
+                portable.as_mut(),
+            )
+            .unwrap();
+            let mut nonzero = 0;
+            for i in 0..pairs.len() {
+                for j in 0..n {
+                    prop_assert_eq!(dispatched[(i, j)].to_bits(), portable[(i, j)].to_bits(), "J ({}, {})", i, j);
+                    nonzero += usize::from(portable[(i, j)] != 0.0);
+                }
+            }
+            prop_assert!(nonzero > pairs.len());
+            let directions: Vec<[f64; 3]> = pairs
+                .iter()
+                .map(|&(a, b)| {
+                    let d = crate::campaign::point_distance(points[a], points[b]);
+                    std::array::from_fn(|r| (points[a][r] - points[b][r]) / d)
+                })
+                .collect();
+            let mut c_dispatched = vec![0.0; 3 * count * n];
+            let mut c_portable = vec![0.0; 3 * count * n];
+            point_rows(&pairs, &directions, dispatched.as_ref(), n, &mut c_dispatched);
+            point_rows_portable(&pairs, &directions, dispatched.as_ref(), n, &mut c_portable);
+            prop_assert!(c_portable.iter().any(|&v| v != 0.0));
+            for (k, (a, b)) in c_dispatched.iter().zip(&c_portable).enumerate() {
+                prop_assert_eq!(a.to_bits(), b.to_bits(), "C entry {}", k);
             }
         }
     }
