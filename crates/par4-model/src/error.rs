@@ -59,6 +59,19 @@ pub enum ModelError {
         /// The failure met at the smallest allowed step.
         cause: Box<ModelError>,
     },
+    /// The cold FKM ([`crate::Kinematics::fkm_cold`]) reached a pose that fails one of the
+    /// checks of its answer: it is not returned, since it may be another closure solution than
+    /// the one of the home pose's assembly mode.
+    #[error(
+        "the cold forward kinematics of joints ({:.6}, {:.6}, {:.6}, {:.6}) deg is refused: {check}",
+        joints_deg[0], joints_deg[1], joints_deg[2], joints_deg[3]
+    )]
+    ColdFkmRefused {
+        /// The joints asked for (deg).
+        joints_deg: [f64; 4],
+        /// The check the pose failed.
+        check: ColdFkmCheck,
+    },
     /// A pose could not be followed, at fixed joints, through a change of geometry
     /// ([`crate::follow_geometry_change`]).
     #[error(
@@ -138,6 +151,32 @@ pub enum ModelError {
     },
 }
 
+/// The check of the cold FKM's answer that a pose failed ([`ModelError::ColdFkmRefused`]).
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum ColdFkmCheck {
+    /// The IKM of the pose, on the conventioned branch, does not give back the joints: some
+    /// chain closes on its other elbow.
+    #[error(
+        "the IKM of the pose gives back the joints only to {max_error_rad:.3e} rad (at most {tolerance_rad:.1e} rad)"
+    )]
+    JointsNotReproduced {
+        /// Largest |IKM(pose)_i - q_i| (rad); infinite when the IKM fails at the pose.
+        max_error_rad: f64,
+        /// The allowed difference (rad).
+        tolerance_rad: f64,
+    },
+    /// det(df/dx) at the pose has not the sign it has at the home pose.
+    #[error(
+        "det(df/dx) is {det:.3e} at the pose and {home_det:.3e} at the home pose: another assembly mode"
+    )]
+    AssemblyModeChanged {
+        /// det(df/dx) at the pose.
+        det: f64,
+        /// det(df/dx) at the home pose.
+        home_det: f64,
+    },
+}
+
 impl ModelError {
     /// Whether this is a failure of the computation on acceptable input (a Newton iteration or a
     /// continuation that does not converge, a singular Jacobian), as opposed to an input that
@@ -147,6 +186,7 @@ impl ModelError {
             Self::NotConverged { .. }
             | Self::SingularJacobian { .. }
             | Self::ContinuationFailed { .. }
+            | Self::ColdFkmRefused { .. }
             | Self::FollowFailed { .. }
             | Self::FollowStepRefused { .. } => true,
             Self::Batch { source, .. } => source.is_numerical(),

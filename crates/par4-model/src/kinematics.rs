@@ -3,6 +3,7 @@
 
 use nalgebra::{Matrix4, SMatrix, Vector4};
 
+use crate::error::ColdFkmCheck;
 use crate::geometry::tilt_index;
 use crate::scalar::{sin_cos, wrap_angle};
 use crate::{
@@ -471,6 +472,19 @@ impl IkmDerivatives {
         row
     }
 }
+
+/// The most Newton's correction of a continuation step of the cold FKM may be, as a fraction
+/// of the step's predicted motion (mm, the turn counted as h theta). The Euler prediction's
+/// error grows as the square of the step, so an honest step's correction is a small fraction
+/// of its motion, while a landing on another closure solution of the same determinant sign is
+/// a correction of the order of the motion: with a bound of 1, the continuation of the cold
+/// FKM was seen to accept corrections of 35 and 119 mm on predicted motions of 204 and 198 mm
+/// and to end 24.6 mm from the pose of its assembly mode (`fixtures/cold_fkm/`).
+pub const COLD_CORRECTION_RATIO: f64 = 0.25;
+
+/// How closely the IKM of a cold FKM answer must give back the joints (rad). The final Newton
+/// solve leaves a closure error below 1e-10 mm, a joint error of about 1e-12 rad.
+pub const COLD_JOINT_TOLERANCE_RAD: f64 = 1e-9;
 
 /// Options of the Newton forward kinematics (eq. 18).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1074,11 +1088,15 @@ impl Kinematics {
     /// continuation along the straight joint path from the home joints to `joints`.
     ///
     /// Each continuation step predicts with dx/dq, corrects with Newton, and is refused (then
-    /// halved) when Newton fails, when the correction is large compared with the predicted
-    /// motion, or when det(df/dx) changes sign: all signs of a jump to another assembly mode.
+    /// halved) when Newton fails, when the correction exceeds [`COLD_CORRECTION_RATIO`] of the
+    /// predicted motion, or when det(df/dx) changes sign: all signs of a jump to another closure
+    /// solution. The answer is then checked: the IKM of the pose must give back `joints` (every
+    /// chain on the conventioned branch) and det(df/dx) must have the home pose's sign. A pose
+    /// that fails a check is tried once more with steps four times stricter, then refused with
+    /// [`ModelError::ColdFkmRefused`]: a wrong pose is never returned.
     pub fn fkm_cold(&self, joints: &Joints) -> Result<Pose, ModelError> {
         match &self.cold_start {
-            Some(start) => self.continue_from(start, joints),
+            Some(start) => self.continue_and_check(start, joints),
             None => self.fkm_cold_from(joints, &self.geometry.home_pose()),
         }
     }
@@ -1092,8 +1110,8 @@ impl Kinematics {
                 .all(|(x, y)| x.to_bits() == y.to_bits())
         };
         match &self.cold_start {
-            Some(start) if same_bits(&start.home) => self.continue_from(start, joints),
-            _ => self.continue_from(&self.cold_start_at(home)?, joints),
+            Some(start) if same_bits(&start.home) => self.continue_and_check(start, joints),
+            _ => self.continue_and_check(&self.cold_start_at(home)?, joints),
         }
     }
 
@@ -1109,8 +1127,63 @@ impl Kinematics {
         })
     }
 
-    /// The continuation of [`Self::fkm_cold`] from `start` to `joints`.
-    fn continue_from(&self, start: &ColdStart, joints: &Joints) -> Result<Pose, ModelError> {
+    /// The continuation from `start` to `joints`, its answer checked, and tried once more with
+    /// stricter steps when a check fails.
+    fn continue_and_check(&self, start: &ColdStart, joints: &Joints) -> Result<Pose, ModelError> {
+        let mut check = None;
+        for ratio in [COLD_CORRECTION_RATIO, 0.25 * COLD_CORRECTION_RATIO] {
+            let (pose, det) = self.continue_from(start, joints, ratio)?;
+            match self.check_cold_answer(start, joints, &pose, det) {
+                Ok(()) => return Ok(pose),
+                Err(failed) => check = Some(failed),
+            }
+        }
+        Err(ModelError::ColdFkmRefused {
+            joints_deg: joints.to_degrees(),
+            check: check.expect("the loop runs at least once"),
+        })
+    }
+
+    /// The checks of a cold FKM answer: the IKM gives back the joints and the assembly mode is
+    /// the home pose's.
+    fn check_cold_answer(
+        &self,
+        start: &ColdStart,
+        joints: &Joints,
+        pose: &Pose,
+        det: f64,
+    ) -> Result<(), ColdFkmCheck> {
+        if det.signum() != start.det.signum() {
+            return Err(ColdFkmCheck::AssemblyModeChanged {
+                det,
+                home_det: start.det,
+            });
+        }
+        let max_error_rad = self.ikm(pose).map_or(f64::INFINITY, |back| {
+            back.0
+                .iter()
+                .zip(&joints.0)
+                .map(|(a, b)| wrap_angle(a - b).abs())
+                .fold(0.0, f64::max)
+        });
+        // NaN fails too.
+        if !(max_error_rad <= COLD_JOINT_TOLERANCE_RAD) {
+            return Err(ColdFkmCheck::JointsNotReproduced {
+                max_error_rad,
+                tolerance_rad: COLD_JOINT_TOLERANCE_RAD,
+            });
+        }
+        Ok(())
+    }
+
+    /// The continuation of [`Self::fkm_cold`] from `start` to `joints`, each step's Newton
+    /// correction at most `ratio` of its predicted motion; the pose and det(df/dx) there.
+    fn continue_from(
+        &self,
+        start: &ColdStart,
+        joints: &Joints,
+        ratio: f64,
+    ) -> Result<(Pose, f64), ModelError> {
         let start_joints = start.joints;
         let corrector = FkmOptions {
             tolerance: 1e-7,
@@ -1146,22 +1219,31 @@ impl Kinematics {
                 let correction = norm(std::array::from_fn(|i| {
                     corrected.to_array()[i] - predicted.to_array()[i]
                 }));
-                if correction > 1.0 * norm(motion) + 1e-6 || corrected_det.signum() != det.signum()
+                let predicted_motion = norm(motion);
+                if correction > ratio * predicted_motion + 1e-6
+                    || corrected_det.signum() != det.signum()
                 {
                     return Err(ModelError::NotConverged {
                         iterations: 0,
                         residual: correction,
                     });
                 }
-                Ok(corrected)
+                Ok((corrected, correction / predicted_motion.max(1e-300)))
             })();
             match attempt {
-                Ok(corrected) => {
+                Ok((corrected, observed_ratio)) => {
                     pose = corrected;
                     q = q_next;
                     fraction = next;
                     (tangent_base, det) = self.tangent(&pose, &q)?;
-                    step = (step * 2.0).min(1.0);
+                    // The Euler error grows as the step squared, the observed ratio as the
+                    // step: aim the next step at half the allowed ratio.
+                    let growth = if observed_ratio > 0.0 {
+                        (0.5 * ratio / observed_ratio).clamp(0.5, 2.0)
+                    } else {
+                        2.0
+                    };
+                    step = (step * growth).min(1.0);
                 }
                 Err(e) => {
                     step *= 0.5;
@@ -1174,8 +1256,8 @@ impl Kinematics {
                 }
             }
         }
-        let (pose, _) = self.fkm_with(joints, &pose, &FkmOptions::default())?;
-        Ok(pose)
+        let (pose, _, det) = self.newton(joints, &pose, &FkmOptions::default())?;
+        Ok((pose, det))
     }
 
     /// df/dx (as rows) and the diagonal of df/dq at a pose, with det(df/dx): what one
@@ -1445,7 +1527,7 @@ mod tests {
             let q = model.ikm(pose).unwrap();
             let fresh = model.cold_start_at(&home).unwrap();
             let cached = model.fkm_cold(&q).unwrap();
-            assert_eq!(cached, model.continue_from(&fresh, &q).unwrap(), "{k}");
+            assert_eq!(cached, model.continue_and_check(&fresh, &q).unwrap(), "{k}");
             assert_eq!(cached, model.fkm_cold_from(&q, &home).unwrap(), "{k}");
             assert!((cached.x - pose.x).abs() < 1e-9, "{k}");
         }

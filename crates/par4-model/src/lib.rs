@@ -65,7 +65,7 @@ mod pose;
 mod scalar;
 mod singularity;
 
-pub use error::ModelError;
+pub use error::{ColdFkmCheck, ModelError};
 pub use follow::{FOLLOW_STEP_MM, follow_geometry_change};
 pub use geometry::{
     CHAIN_KEYS, ChainGeometry, EXTENDED_PARAMETER_COUNT, EXTENDED_PARAMETER_NAMES, Geometry,
@@ -73,8 +73,8 @@ pub use geometry::{
     extended_parameter_index, parameter_index, parameter_kind, tilt_index,
 };
 pub use kinematics::{
-    AssemblyMode, ExtendedGeometryJacobian, FkmOptions, GeometryJacobian, IkmDerivatives,
-    Kinematics,
+    AssemblyMode, COLD_CORRECTION_RATIO, COLD_JOINT_TOLERANCE_RAD, ExtendedGeometryJacobian,
+    FkmOptions, GeometryJacobian, IkmDerivatives, Kinematics,
 };
 pub use parallelogram::kinematics::{
     PLATE_STATE_COUNT, ParallelogramKinematics, PlateDefectJacobian, PlateGeometryJacobian,

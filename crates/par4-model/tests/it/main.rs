@@ -2,6 +2,8 @@
 //!
 //! - `properties`: property tests of the IKM/FKM round trip, the batch kernels and every
 //!   analytic Jacobian against central finite differences;
+//! - `cold_fkm`: the cold FKM returns the home pose's assembly mode or a typed error, on the
+//!   row that used to end on another closure solution and on a sweep of random geometries;
 //! - `reference`: the reference cases of an independent implementation (`fixtures/reference`);
 //! - `tilt`: the tilted motor axes (the extension of the model): reference cases, round trips,
 //!   every derivative with tilt, and the paper's formulas when every tilt is zero;
@@ -16,6 +18,7 @@
 //! Proptest keeps the failures it found next to the source tree it was given: for a module of
 //! this binary, `tests/proptest-regressions/<module>.txt` (checked in).
 
+mod cold_fkm;
 mod follow;
 mod fuzz_geometry;
 #[path = "../mutate/mod.rs"]
