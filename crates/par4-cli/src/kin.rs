@@ -99,7 +99,7 @@ pub fn fkm(
             Some(g) => model.fkm(&joints, &g[index]),
             None => model.fkm_cold(&joints),
         }
-        .map_err(|e| CliError::input(anyhow!("{}: {e}", table.at(index))))?;
+        .map_err(|e| fkm_row_error(&e, &table.at(index)))?;
         out.numbers([pose.x, pose.y, pose.z, pose.theta.to_degrees()]);
     }
     tracing::info!(
@@ -109,6 +109,19 @@ pub fn fkm(
         if guesses.is_some() { "warm" } else { "cold" }
     );
     Ok(out.finish())
+}
+
+/// The error of `par4 fkm` at a row, naming it (`at`, `file:line`). Joints that the geometry
+/// cannot assemble are the row's fault (exit 1); a cold FKM answer refused by its own checks
+/// ([`ModelError::ColdFkmRefused`]) is a failure of the computation on an accepted row
+/// (exit 2), never a pose printed as if it were right.
+fn fkm_row_error(error: &ModelError, at: &str) -> CliError {
+    let message = anyhow!("{at}: {error}");
+    if matches!(error, ModelError::ColdFkmRefused { .. }) {
+        CliError::numerical(message)
+    } else {
+        CliError::input(message)
+    }
 }
 
 /// The worst round-trip errors of `par4 compensate`.
@@ -201,6 +214,37 @@ impl RoundTrip {
 mod tests {
     use super::*;
     use crate::exit::ExitKind;
+
+    /// A refused cold FKM answer exits 2 with the row named; a row that cannot be assembled
+    /// stays an input error.
+    #[test]
+    fn a_refused_cold_fkm_answer_is_numerical_and_names_the_row() {
+        let refused = ModelError::ColdFkmRefused {
+            joints_deg: [1.0, 2.0, 3.0, 4.0],
+            check: par4_model::ColdFkmCheck::AssemblyModeChanged {
+                det: -1.0,
+                home_det: 2.0,
+            },
+        };
+        let error = fkm_row_error(&refused, "joints.csv:3");
+        assert_eq!(error.kind, ExitKind::Numerical);
+        let text = error.source.to_string();
+        assert!(
+            text.starts_with("joints.csv:3: the cold forward kinematics"),
+            "{text}"
+        );
+        let unreachable = ModelError::ContinuationFailed {
+            fraction: 0.5,
+            cause: Box::new(ModelError::NotConverged {
+                iterations: 8,
+                residual: 1.0,
+            }),
+        };
+        assert_eq!(
+            fkm_row_error(&unreachable, "joints.csv:4").kind,
+            ExitKind::Input
+        );
+    }
 
     fn table_of(poses: &[Pose]) -> NumericColumns<4> {
         NumericColumns {

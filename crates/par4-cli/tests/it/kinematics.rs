@@ -221,3 +221,46 @@ fn usage_errors_exit_with_1_not_the_numerical_code() {
     assert_eq!(help.code, Some(0));
     assert!(help.stdout.contains("compensate"), "{}", help.stdout);
 }
+
+/// `fixtures/cold_fkm/`: the row whose cold FKM used to end on another closure solution, 24.6 mm
+/// from the pose the identification followed, is printed at that pose.
+#[test]
+fn the_cold_fkm_row_that_jumped_is_printed_at_its_branchs_pose() {
+    let text = std::fs::read_to_string(fixtures("cold_fkm").join("rows.csv")).unwrap();
+    let cells: Vec<f64> = text
+        .lines()
+        .find(|l| l.starts_with("77,"))
+        .unwrap()
+        .split(',')
+        .skip(1)
+        .map(|c| c.parse().unwrap())
+        .collect();
+    let scratch = tempfile::tempdir().unwrap();
+    let joints_file = scratch.path().join("joints.csv");
+    let degrees: Vec<String> = cells[..4]
+        .iter()
+        .map(|q| format!("{:.17e}", q.to_degrees()))
+        .collect();
+    std::fs::write(
+        &joints_file,
+        format!("q0,q1,q2,q3\n{}\n", degrees.join(",")),
+    )
+    .unwrap();
+    let geometry = fixtures("cold_fkm").join("paper_fit.toml");
+    let out = par4_ok(&[
+        "fkm",
+        "--params",
+        geometry.to_str().unwrap(),
+        joints_file.to_str().unwrap(),
+    ]);
+    let (_, back) = parse_csv(&out);
+    let followed = [cells[4], cells[5], cells[6], cells[7].to_degrees()];
+    assert!(
+        position_error(&back[0], &followed) < 1e-6,
+        "{back:?} vs {followed:?}"
+    );
+    assert!(
+        (back[0][3] - followed[3]).abs() < 1e-6,
+        "{back:?} vs {followed:?}"
+    );
+}
