@@ -506,6 +506,17 @@ pub enum RowFailure {
     /// The FKM landed in another assembly mode than the row's.
     #[error("the forward kinematics lands in another assembly mode")]
     AssemblyModeChanged,
+    /// The FKM of the row ended, in another assembly mode than the row's, at a parallel
+    /// singularity of the geometry: where the row's two assembly modes meet.
+    #[error(
+        "the row is at a parallel singularity of this geometry (parallel condition number {parallel_condition:.3e}, above {limit:.0e}), where its assembly mode ends"
+    )]
+    AtParallelSingularity {
+        /// The parallel condition number of df/dx at the pose Newton ended on.
+        parallel_condition: f64,
+        /// The condition number above which a mode change is reported as this.
+        limit: f64,
+    },
     /// The FKM landed far from the first-order prediction of the row's pose: another branch.
     #[error(
         "the forward kinematics lands {off_mm:.3} mm from the predicted pose (at most {allowed_mm:.3} mm allowed): another branch of solutions"

@@ -125,7 +125,7 @@ impl ModeTracker {
                 .fkm_with_mode(&joints[i], &predicted)
                 .map_err(RowFailure::Model)?;
             if Some(mode) != assembly_modes[i] {
-                return Err(RowFailure::AssemblyModeChanged);
+                return Err(mode_change(&model, &pose, &joints[i]));
             }
             no_branch_jump(&pose, &predicted, motion, h)?;
             Ok(pose)
@@ -354,6 +354,27 @@ fn predicted_motion(sensitivity: &[f64], x: &[f64], accepted_x: &[f64]) -> [f64;
 
 /// A Newton solution `found` that corrected the first-order prediction by more than the slack
 /// allows jumped to another branch of the closure (theta weighted by the lever arm h).
+/// The parallel condition number ([`par4_model::SingularityMeasures::parallel_condition`])
+/// beyond which a change of assembly mode is reported as the row reaching a parallel
+/// singularity: 200 times the usable workspace's limit of 50. A row there is where its two
+/// assembly modes meet, and the sign of det(df/dx) that Newton ends with is no longer a
+/// reliable tell of the branch.
+const SINGULAR_CONDITION: f64 = 1e4;
+
+/// The failure of a row whose FKM ended in another assembly mode than the row's: at a
+/// parallel singularity of the geometry when df/dx is that ill-conditioned there, else a jump.
+fn mode_change(model: &Kinematics, pose: &Pose, joints: &Joints) -> RowFailure {
+    let condition = model.singularity_measures(pose, joints).parallel_condition;
+    if !(condition <= SINGULAR_CONDITION) {
+        RowFailure::AtParallelSingularity {
+            parallel_condition: condition,
+            limit: SINGULAR_CONDITION,
+        }
+    } else {
+        RowFailure::AssemblyModeChanged
+    }
+}
+
 fn no_branch_jump(
     found: &Pose,
     predicted: &Pose,

@@ -143,7 +143,8 @@ fn untilted_robots_keep_the_paper_model_with_all_pairs() {
 
 /// A robot tilted by up to 1 deg, consecutive pairs (run 25 of the study's seed 1, whose
 /// true tilts are -0.854 and -0.403 deg): the paper's model, wrong for such a robot, cannot be
-/// fitted (its fit fails at its own solution), while the extended one fits to the noise.
+/// fitted (its fit ends with row 91 at a parallel singularity of the fitted geometry), while the
+/// extended one fits to the noise.
 /// `auto` then chooses the extended model and lists the paper's failure with its error.
 #[test]
 fn auto_chooses_the_extended_model_where_the_paper_fit_fails() {
@@ -156,7 +157,12 @@ fn auto_chooses_the_extended_model_where_the_paper_fit_fails() {
         panic!("one failed candidate: {:?}", r.failed)
     };
     assert_eq!(*model, "paper");
-    assert!(!error.is_empty());
+    // Why: at the paper fit's solution row 91 sits at a parallel singularity of the fitted
+    // geometry, where its assembly mode ends.
+    assert!(
+        error.contains("row 91") && error.contains("parallel singularity"),
+        "{error}"
+    );
     let extended = r.extended.as_ref().unwrap();
     assert!(extended.after_mm.rms < 0.02, "{}", extended.after_mm.rms);
     for k in 0..2 {
@@ -173,11 +179,10 @@ fn auto_chooses_the_extended_model_where_the_paper_fit_fails() {
 
 /// Held-out rows near the top of the workspace: on run 1 of the study's seed 1 (tilts up to
 /// 0.1 deg, consecutive pairs), the cold FKM (from the home pose) of either fitted geometry
-/// stops short of row 10 (z = -141.5 mm), which the identification follows. Predicting with
-/// the identified geometry follows every row from its cold FKM under the nominal, as the
-/// identification does: every row is predicted, each lands on the pose the identification
-/// tracked, and a row the cold FKM of the fitted geometry assembles on that pose gets the
-/// same pose as before.
+/// used to stop short of row 10 (z = -141.5 mm), which the identification follows. Predicting
+/// with the identified geometry follows every row from its cold FKM under the nominal, as the
+/// identification does: every row is predicted and lands on the pose the identification
+/// tracked, and the cold FKM of the fitted geometry now gets that same pose on every row.
 #[test]
 fn held_out_rows_near_the_top_of_the_workspace_are_predicted() {
     use par4_identify::{
@@ -246,11 +251,14 @@ fn held_out_rows_near_the_top_of_the_workspace_are_predicted() {
             "{} parameters: the cold FKM misses rows {cold_misses:?}; {same_as_cold} rows as before",
             found.selection.len()
         );
-        assert_eq!(cold_misses, [10], "the case this test is about");
-        assert_eq!(same_as_cold, campaign.len() - 1);
+        // Row 10 is the case this test is about: the cold FKM's continuation used to stop
+        // short of it (at 0.716 and 0.710 of the joint path); with its steps accepted only when
+        // Newton corrects them little, it now reaches the tracked pose, as every other row.
+        assert_eq!(cold_misses, Vec::<usize>::new());
+        assert_eq!(same_as_cold, campaign.len());
         let cold = predict_distances(&found.geometry, &campaign);
         let followed = predict_distances_from(&scenario.nominal, &found.geometry, &campaign);
-        assert_eq!(cold.rows_not_assembled, 1);
+        assert_eq!(cold.rows_not_assembled, 0);
         assert_eq!(followed.rows_not_assembled, 0);
         assert_eq!(followed.distances, 120 * 119 / 2);
     }
