@@ -4,12 +4,12 @@
 //! from iterate to iterate.
 //!
 //! The cold FKM ([`crate::Kinematics::fkm_cold`]) instead finds a pose from the home pose
-//! along the straight joint path, and which closure solution it reaches depends on that path:
-//! near the top of the workspace, where the plate turns by tens of degrees along the path, the
-//! cold FKM of an identified geometry can stop short of a row that the identification follows
-//! without trouble, or reach another solution of the same determinant sign
-//! (docs/extended-model.md, "Held-out rows"). Predicting held-out distances with an identified
-//! geometry therefore follows each row from a geometry under which its pose is known.
+//! along the straight joint path: the convention's pose for that geometry, or an error (near
+//! the top of the workspace, where the plate turns by tens of degrees along the path, it used
+//! to stop short of rows or to reach another solution of the same determinant sign;
+//! docs/extended-model.md, "Held-out rows"). Predicting held-out distances with an identified
+//! geometry follows each row from a geometry under which its pose is known, the branch the
+//! identification tracked, which needs no continuation from the home pose.
 
 use crate::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, ModelError, Pose};
 
