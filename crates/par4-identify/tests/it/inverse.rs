@@ -526,10 +526,12 @@ fn a_row_no_geometry_assembles_is_excluded_with_its_pairs() {
 }
 
 /// Noisy campaigns over the true workspace, +-8 mm / +-1 deg (seeds 50 850 to 50 869 of the
-/// `convergence` example with `PAR4_SAMPLING=true-workspace`). In 50 863 the inverse stage
-/// converges to a wrong minimum (every theta about 0.78 times the true one) and the distance
-/// solve from it does not reach the noise level; the nested solve over the rows the nominal
-/// assembles starts the distance solve again, and that is kept.
+/// `convergence` example with `PAR4_SAMPLING=true-workspace`). Before the cold FKM's
+/// continuation accepted only steps that Newton corrects little, the restart was kept in
+/// 50 863 (the inverse stage converged to a wrong minimum, every theta about 0.78 times the
+/// true one); the campaigns' points are the true robot's cold FKM, and with the fixed
+/// continuation the restart is kept in 50 860 instead: the nested solve over the rows the
+/// nominal assembles starts the distance solve again, and that is kept.
 #[test]
 fn far_starts_over_the_true_workspace_reach_the_noise_level() {
     let sigma = 0.015 / 3f64.sqrt();
@@ -568,7 +570,7 @@ fn far_starts_over_the_true_workspace_reach_the_noise_level() {
         }
     }
     println!("20 of 20 at the noise level; restarts kept in {restarts_kept:?}");
-    assert!(restarts_kept.contains(&50_863), "{restarts_kept:?}");
+    assert!(restarts_kept.contains(&50_860), "{restarts_kept:?}");
 }
 
 /// The streamed normal equations take the same route through a campaign with rows the nominal
