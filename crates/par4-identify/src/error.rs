@@ -98,7 +98,7 @@ pub enum IdentifyError {
     },
     /// A formulation or step asked for defects of the parallelograms, which it does not model.
     #[error(
-        "{what} does not model the forearm parallelograms of a geometry with a [parallelogram] section: identify the defects with the distance or position formulation (and `outliers = \"keep\"`)"
+        "{what} does not model the forearm parallelograms of a geometry with a [parallelogram] section: identify the defects with `outliers = \"keep\"`"
     )]
     DefectsNotModelled {
         /// What does not model them.

@@ -430,12 +430,9 @@ fn assembled(
 
 /// The options of the inverse stage of a two-stage identification.
 fn inverse_stage_options(options: &IdentifyOptions) -> IdentifyOptions {
+    // The selected defects too: the IKM residuals model the parallelograms, so the distance
+    // solve that follows starts near them.
     let mut stage = options.clone();
-    // The IKM residuals do not model the parallelograms: their defects stay at the nominal's
-    // values in this stage and are identified by the distance solve that follows.
-    if let Some(selection) = options.selection.without_defects() {
-        stage.selection = selection;
-    }
     stage.solver.max_iterations = options
         .solver
         .max_iterations

@@ -156,12 +156,12 @@ pub fn identify_ikm(
     let measured = crate::measured_distances(campaign.points(), &kept);
     let before = Before {
         nominal: *nominal,
-        model_distances: super::model_distances(&before_poses, &kept),
+        model_distances: measured_model_distances(nominal, &before_poses, campaign, &kept),
         identifiability: inverse.identifiability_before.clone(),
     };
     let solution = Solution {
         geometry: inverse.geometry,
-        model_distances: super::model_distances(&poses, &kept),
+        model_distances: measured_model_distances(&inverse.geometry, &poses, campaign, &kept),
         identifiability: inverse.identifiability_after.clone(),
         uncertainty: inverse.uncertainty.clone(),
         report: inverse.report.clone(),
@@ -178,6 +178,36 @@ pub fn identify_ikm(
     })
 }
 
+/// The model's distances over `pairs` between the points the tracker measures: B'_0 of the
+/// poses (the reflector less its constant offset), or, when `geometry`'s parallelograms are
+/// not perfect, the reflector, which turns with the plate (the plate's FKM started from each
+/// pose; NaN where it fails, or where the pose is NaN).
+fn measured_model_distances(
+    geometry: &Geometry,
+    poses: &[Pose],
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+) -> Vec<f64> {
+    let Some(parallelogram) = geometry.parallelogram.filter(|p| !p.is_perfect()) else {
+        return super::model_distances(poses, pairs);
+    };
+    let model = geometry.parallelogram_kinematics();
+    let offset = parallelogram.reflector;
+    let points: Vec<[f64; 3]> = poses
+        .par_iter()
+        .zip(campaign.joints().par_iter())
+        .with_min_len(64)
+        .map(|(pose, q)| match model.fkm(q, pose) {
+            Ok(plate) if pose.x.is_finite() => {
+                let p = model.reflector_point(&plate);
+                std::array::from_fn(|a| p[a] - offset[a])
+            }
+            _ => [f64::NAN; 3],
+        })
+        .collect();
+    crate::measured_distances(&points, pairs)
+}
+
 /// [`identify_inverse`] given the cold FKM of every row under the nominal; `analyse` asks for
 /// the identifiability before and after and the uncertainty (the first stage of the
 /// two-stage distance identification needs none of them), and `stage` names the stage in
@@ -191,11 +221,7 @@ pub(crate) fn fit_inverse(
     stage: Stage,
 ) -> Result<InverseFit, IdentifyError> {
     let selection = &options.selection;
-    if selection.has_defects() {
-        return Err(IdentifyError::DefectsNotModelled {
-            what: "the inverse formulation",
-        });
-    }
+    selection.check_geometry(nominal)?;
     let ns = selection.len() + 6;
     let (joints, points) = (campaign.joints(), campaign.points());
     let model = nominal.kinematics();
@@ -399,15 +425,14 @@ pub(crate) fn fit_inverse(
         row.id = campaign.id(row.index);
     }
     let m = 4 * used.len();
-    // The IKM residuals are those of perfect parallelograms: the geometry keeps the nominal's
-    // parallelograms as they are (docs/extended-model.md).
-    let geometry = problem
-        .geometry(&x)
-        .ok_or(IdentifyError::NotEvaluable {
+    // The nominal's parallelograms with the identified defects (the drawing values and the
+    // unselected defects as they are).
+    let geometry = selection
+        .geometry_of(nominal, &x[..selection.len()])
+        .map_err(|_| IdentifyError::NotEvaluable {
             stage: Stage::Solution,
             what: "the identified geometry",
-        })?
-        .with_parallelogram(nominal.parallelogram)?;
+        })?;
     let context = problem
         .context(&x)
         .map_err(|_| IdentifyError::NotEvaluable {
@@ -453,7 +478,9 @@ pub(crate) fn fit_inverse(
     let frame = problem.transform(&x);
     let poses = (0..used.len())
         .map(|k| {
-            let p = problem.position(&context, k);
+            let p = problem
+                .plate_position(&context, thetas[k], k)
+                .unwrap_or_else(|| problem.position(&context, k));
             Pose::new(p.x, p.y, p.z, thetas[k])
         })
         .collect();

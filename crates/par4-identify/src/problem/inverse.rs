@@ -28,8 +28,10 @@ use par4_model::{
     Pose, tilt_index, wrap_angle,
 };
 
+use super::inverse_parallelogram::{InverseParallelograms, PlateContext, frame_rotation_entries};
 use super::point_noise::PointNoise;
 use crate::frame::frame_rotation;
+use crate::selection::SELECTABLE_PARAMETER_COUNT;
 use crate::solver::{BlockSparseProblem, EvaluationFailed};
 use crate::{ParameterSelection, RigidTransform};
 
@@ -63,6 +65,10 @@ pub(crate) struct InverseProblem<'a> {
     turned: Vec<[f64; 3]>,
     rotation0: Matrix3<f64>,
     weights: [f64; 4],
+    /// The parallelograms, when the base geometry's are not perfect or some defect is
+    /// selected: then every residual takes the plate's rotation into account
+    /// (`inverse_parallelogram.rs`); otherwise the paper's path, which never enters it.
+    parallelograms: Option<InverseParallelograms>,
 }
 
 /// What every point's evaluation shares at one value of the shared unknowns.
@@ -71,6 +77,8 @@ pub(crate) struct InverseContext {
     /// The frame correction R(phi, gamma, psi) and its three partial derivatives.
     rotation: [Matrix3<f64>; 4],
     origin: Vector3<f64>,
+    /// The model with the parallelograms, when the problem has them.
+    plate: Option<PlateContext>,
 }
 
 impl<'a> InverseProblem<'a> {
@@ -114,7 +122,16 @@ impl<'a> InverseProblem<'a> {
             turned: turn(points, &rotation0),
             rotation0,
             weights: std::array::from_fn(|i| weights_from.chains[i].arm),
+            parallelograms: InverseParallelograms::new(base, selection),
         }
+    }
+
+    /// The same problem with the parallelograms `parallelograms` whatever their defects (to
+    /// compare that path with the paper's).
+    #[cfg(test)]
+    pub(crate) fn with_parallelograms(mut self, parallelograms: InverseParallelograms) -> Self {
+        self.parallelograms = Some(parallelograms);
+        self
     }
 
     /// The same problem over other rows.
@@ -155,11 +172,32 @@ impl<'a> InverseProblem<'a> {
     /// The context at the shared unknowns `x`, or None when they are not a valid geometry.
     pub(crate) fn context_at(&self, x: &[f64]) -> Option<InverseContext> {
         let n = self.selection.len();
+        let geometry = self.geometry(x)?;
+        let plate = match &self.parallelograms {
+            Some(p) => Some(p.context(&geometry, self.selection, &x[..n])?),
+            None => None,
+        };
         Some(InverseContext {
-            model: self.geometry(x)?.kinematics(),
+            model: geometry.kinematics(),
             rotation: frame_rotation(x[n], x[n + 1], x[n + 2]),
             origin: Vector3::new(x[n + 3], x[n + 4], x[n + 5]),
+            plate,
         })
+    }
+
+    /// B'_0 of point k at plate rotation theta: its robot-frame position, less the turn of
+    /// the reflector's lever arm when the plate turns; None when that cannot be evaluated.
+    pub(crate) fn plate_position(
+        &self,
+        context: &InverseContext,
+        theta: f64,
+        k: usize,
+    ) -> Option<Vector3<f64>> {
+        let p = self.position(context, k);
+        match &context.plate {
+            Some(plate) => plate.plate_position(&p, theta, &self.joints[k]),
+            None => Some(p),
+        }
     }
 
     /// The robot-frame position of point k.
@@ -175,6 +213,9 @@ impl<'a> InverseProblem<'a> {
         theta: f64,
         k: usize,
     ) -> Option<[f64; 4]> {
+        if let Some(plate) = &context.plate {
+            return plate.residuals(position, theta, &self.joints[k], &self.weights);
+        }
         let q = context
             .model
             .ikm(&Pose::new(position.x, position.y, position.z, theta))
@@ -248,6 +289,14 @@ impl<'a> InverseProblem<'a> {
         k: usize,
     ) -> f64 {
         let p = self.position(context, k);
+        if let Some(plate) = &context.plate {
+            let Some(d) = plate.linearise(&p, theta, &self.joints[k], &self.weights, false) else {
+                return f64::INFINITY;
+            };
+            let sensitivity =
+                Matrix4::from_fn(|i, j| if j < 3 { d.measured[i][j] } else { d.theta[i] });
+            return discrepancy(&sensitivity, &Vector4::from(d.residuals));
+        }
         let pose = Pose::new(p.x, p.y, p.z, theta);
         let Ok(d) = context.model.ikm_derivatives(&pose) else {
             return f64::INFINITY;
@@ -331,6 +380,9 @@ impl<'a> InverseProblem<'a> {
         j: usize,
         shared: &mut MatMut<'_, f64>,
     ) -> Option<[f64; 4]> {
+        if let Some(plate) = &context.plate {
+            return self.plate_point_jacobian(plate, context, theta, k, j, shared);
+        }
         let n = self.selection.len();
         let [_, d_phi, d_gamma, d_psi] = &context.rotation;
         let p = self.position(context, k);
@@ -367,6 +419,52 @@ impl<'a> InverseProblem<'a> {
             theta_entries[i] = w * dx[3];
         }
         Some(theta_entries)
+    }
+
+    /// [`Self::point_jacobian`] with the parallelograms.
+    fn plate_point_jacobian(
+        &self,
+        plate: &PlateContext,
+        context: &InverseContext,
+        theta: f64,
+        k: usize,
+        j: usize,
+        shared: &mut MatMut<'_, f64>,
+    ) -> Option<[f64; 4]> {
+        let n = self.selection.len();
+        let p = self.position(context, k);
+        let d = plate.linearise(&p, theta, &self.joints[k], &self.weights, true)?;
+        let m = Vector3::from(self.turned[k]);
+        let mut projected = [0.0; SELECTABLE_PARAMETER_COUNT];
+        for i in 0..4 {
+            self.selection.project(&d.parameters[i], &mut projected);
+            for (column, v) in projected.iter().enumerate().take(n) {
+                shared[(4 * j + i, column)] = *v;
+            }
+        }
+        for (a, derivative) in context.rotation[1..].iter().enumerate() {
+            let entries = frame_rotation_entries(&d.measured, derivative, &m);
+            for (i, v) in entries.iter().enumerate() {
+                shared[(4 * j + i, n + a)] = *v;
+            }
+        }
+        for i in 0..4 {
+            for a in 0..3 {
+                shared[(4 * j + i, n + 3 + a)] = d.measured[i][a];
+            }
+        }
+        Some(d.theta)
+    }
+}
+
+/// The squared length of the position part of the solution of `sensitivity` dp = `residual`
+/// (infinite when it has none).
+fn discrepancy(sensitivity: &Matrix4<f64>, residual: &Vector4<f64>) -> f64 {
+    match sensitivity.lu().solve(residual) {
+        Some(dp) if dp.iter().all(|v| v.is_finite()) => {
+            dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
+        }
+        _ => f64::INFINITY,
     }
 }
 
@@ -407,6 +505,16 @@ impl BlockSparseProblem for InverseProblem<'_> {
         private: &[f64],
         residuals: &mut [f64],
     ) -> Result<(), EvaluationFailed> {
+        if let Some(plate) = &context.plate {
+            for ((k, &theta), out) in blocks.zip(private).zip(residuals.chunks_exact_mut(4)) {
+                let p = self.position(context, k);
+                let r = plate
+                    .residuals(&p, theta, &self.joints[k], &self.weights)
+                    .ok_or(EvaluationFailed)?;
+                out.copy_from_slice(&r);
+            }
+            return Ok(());
+        }
         const GROUP: usize = 32;
         let mut poses = [Pose::new(0.0, 0.0, 0.0, 0.0); GROUP];
         let mut joints = [Joints([0.0; 4]); GROUP];
@@ -472,13 +580,22 @@ impl BlockSparseProblem for InverseProblem<'_> {
         for ((k, theta), res) in blocks.zip(private).zip(residuals.chunks_exact_mut(4)) {
             let p = self.position(context, k);
             for _ in 0..REFINE_STEPS {
-                let Ok(d) = context
-                    .model
-                    .ikm_derivatives(&Pose::new(p.x, p.y, p.z, *theta))
-                else {
-                    break;
+                let slope: [f64; 4] = if let Some(plate) = &context.plate {
+                    let Some(d) =
+                        plate.linearise(&p, *theta, &self.joints[k], &self.weights, false)
+                    else {
+                        break;
+                    };
+                    d.theta
+                } else {
+                    let Ok(d) = context
+                        .model
+                        .ikm_derivatives(&Pose::new(p.x, p.y, p.z, *theta))
+                    else {
+                        break;
+                    };
+                    std::array::from_fn(|i| -self.weights[i] * d.dq_dpose[i][3])
                 };
-                let slope: [f64; 4] = std::array::from_fn(|i| -self.weights[i] * d.dq_dpose[i][3]);
                 let curvature = cost(&slope);
                 if !(curvature > 0.0) {
                     break;
@@ -617,6 +734,259 @@ mod tests {
                     prop_assert!((fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0));
                 }
             }
+        }
+    }
+
+    /// The residuals with the parallelograms (`inverse_parallelogram.rs`): their Jacobian
+    /// against finite differences, and the paper's path reproduced at perfect parallelograms.
+    mod parallelograms {
+        use super::super::*;
+        use crate::problem::inverse_parallelogram::InverseParallelograms;
+        use faer::Mat;
+        use par4_model::{
+            PARALLELOGRAM_PARAMETER_COUNT, PARALLELOGRAM_PARAMETER_NAMES, ParallelogramGeometry,
+            ParameterKind, parallelogram_parameter_kind,
+        };
+        use proptest::prelude::*;
+
+        /// Spacings of 60 mm, plate joints and a reflector offset as on a drawing, and `defects`
+        /// (mm, rad).
+        fn parallelograms(defects: &[f64]) -> ParallelogramGeometry {
+            let mut p = ParallelogramGeometry::perfect(60.0);
+            p.reflector = [10.0, 50.0, 30.0];
+            let joints = [
+                [-40.0, 0.0, 5.0],
+                [0.0, -40.0, 0.0],
+                [40.0, 10.0, 0.0],
+                [0.0, 40.0, -5.0],
+            ];
+            for (chain, s) in p.chains.iter_mut().zip(joints) {
+                chain.plate_joint = s;
+            }
+            p.with_defect_vector(defects).unwrap()
+        }
+
+        fn poses() -> Vec<Pose> {
+            (0..6)
+                .map(|k| {
+                    let t = k as f64;
+                    Pose::from_degrees(
+                        120.0 * (0.9 * t).sin(),
+                        -50.0 + 110.0 * (1.3 * t).cos(),
+                        -450.0 + 60.0 * (0.5 * t).sin(),
+                        20.0 * (1.1 * t).sin(),
+                    )
+                })
+                .collect()
+        }
+
+        /// The residuals and the Jacobian (shared columns, theta column) of `problem` at
+        /// (`shared`, `thetas`).
+        fn linearised(
+            problem: &InverseProblem<'_>,
+            shared: &[f64],
+            thetas: &[f64],
+        ) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
+            let m = 4 * thetas.len();
+            let context = problem.context(shared).unwrap();
+            let mut r = vec![0.0; m];
+            problem
+                .residuals(&context, 0..thetas.len(), thetas, &mut r)
+                .unwrap();
+            let mut jacobian = Mat::<f64>::zeros(m, shared.len());
+            let mut private_column = vec![0.0; m];
+            problem
+                .jacobian(
+                    &context,
+                    0..thetas.len(),
+                    thetas,
+                    jacobian.as_mut(),
+                    &mut private_column,
+                )
+                .unwrap();
+            (r, jacobian, private_column)
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+            /// The inverse problem's Jacobian with the parallelograms, over K, the tied tilts, the
+            /// 24 defects, the frame and the plate rotations, against central differences of its
+            /// residuals, at a robot with defects and tilts, off the solution.
+            #[test]
+            fn defect_inverse_jacobian_matches_finite_differences(
+                defects in proptest::collection::vec(-1.0f64..1.0, PARALLELOGRAM_PARAMETER_COUNT),
+                size in 0.01f64..0.3,
+                tilts in proptest::array::uniform2(-0.5f64..0.5),
+                offset in -5.0f64..5.0,
+            ) {
+                let defects: Vec<f64> = defects
+                    .iter()
+                    .enumerate()
+                    .map(|(k, v)| match parallelogram_parameter_kind(k) {
+                        ParameterKind::Length => size * v,
+                        ParameterKind::Angle => (size * v).to_radians(),
+                    })
+                    .collect();
+                let mut truth = Geometry::par4_nominal();
+                truth.chains[1].arm += offset;
+                truth.chains[3].q_offset += 0.01 * offset.to_radians();
+                for (chain, t) in truth.chains.iter_mut().zip([tilts[0], tilts[1], tilts[0], tilts[1]]) {
+                    chain.tilt = t.to_radians();
+                }
+                let truth = truth.with_parallelogram(Some(parallelograms(&defects))).unwrap();
+                let model = truth.parallelogram_kinematics();
+                let poses = poses();
+                let mut joints = Vec::new();
+                for p in &poses {
+                    let found = model.ikm(p);
+                    prop_assume!(found.is_ok());
+                    joints.push(found.unwrap().0);
+                }
+                let points: Vec<[f64; 3]> = poses.iter().map(|p| p.position()).collect();
+                let mut names = ParameterSelection::extended_default().names();
+                names.push("defects");
+                let selection = ParameterSelection::from_names(&names).unwrap();
+                let problem = InverseProblem::new(
+                    &truth, &truth, &selection, joints, &points, Matrix3::identity(),
+                );
+                let mut shared = selection.extract(&truth);
+                shared.extend_from_slice(&[0.002, -0.001, 0.003, 0.4, -0.3, 0.2]);
+                let thetas: Vec<f64> = poses.iter().map(|p| p.theta + 0.01).collect();
+                let (_, jacobian, private_column) = linearised(&problem, &shared, &thetas);
+                let (m, n) = (4 * poses.len(), shared.len());
+                let residuals_at = |shared: &[f64], thetas: &[f64]| {
+                    let context = problem.context(shared).unwrap();
+                    let mut r = vec![0.0; m];
+                    problem.residuals(&context, 0..thetas.len(), thetas, &mut r).unwrap();
+                    r
+                };
+                let kinds = selection.kinds();
+                for c in 0..n {
+                    let angle = if c < selection.len() {
+                        kinds[c] == ParameterKind::Angle
+                    } else {
+                        c < selection.len() + 3
+                    };
+                    let step = if angle { 1e-6 } else { 1e-4 };
+                    let (mut plus, mut minus) = (shared.clone(), shared.clone());
+                    plus[c] += step;
+                    minus[c] -= step;
+                    let (rp, rm) = (residuals_at(&plus, &thetas), residuals_at(&minus, &thetas));
+                    let name = if c < selection.len() { selection.names()[c] } else { "frame" };
+                    for row in 0..m {
+                        let fd = (rp[row] - rm[row]) / (2.0 * step);
+                        let analytic = jacobian[(row, c)];
+                        prop_assert!(
+                            (fd - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
+                            "row {row}, column {c} ({name}): {analytic} vs {fd}"
+                        );
+                    }
+                }
+                for k in 0..poses.len() {
+                    let step = 1e-6;
+                    let (mut plus, mut minus) = (thetas.clone(), thetas.clone());
+                    plus[k] += step;
+                    minus[k] -= step;
+                    let (rp, rm) = (residuals_at(&shared, &plus), residuals_at(&shared, &minus));
+                    for i in 0..4 {
+                        let row = 4 * k + i;
+                        let fd = (rp[row] - rm[row]) / (2.0 * step);
+                        prop_assert!(
+                            (fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0),
+                            "theta {k}, chain {i}: {} vs {fd}", private_column[row]
+                        );
+                    }
+                }
+            }
+        }
+
+        /// The defect model's path with perfect parallelograms (lever arms and reflector offset
+        /// included) and no defect selected gives the paper path's residuals, Jacobian and
+        /// position discrepancies to 1e-12: omega is zero and so are its derivatives.
+        #[test]
+        fn perfect_parallelograms_give_the_papers_inverse_residuals() {
+            let mut truth = Geometry::par4_nominal();
+            truth.chains[1].arm += 1.5;
+            truth.chains[0].tilt = 0.2f64.to_radians();
+            truth.chains[2].tilt = 0.2f64.to_radians();
+            let perfect = parallelograms(&[0.0; PARALLELOGRAM_PARAMETER_COUNT]);
+            let truth = truth.with_parallelogram(Some(perfect)).unwrap();
+            let poses = poses();
+            let model = truth.kinematics();
+            let joints: Vec<Joints> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
+            let points: Vec<[f64; 3]> = poses.iter().map(|p| p.position()).collect();
+            let selection = ParameterSelection::extended_default();
+            let paper = InverseProblem::new(
+                &truth,
+                &truth,
+                &selection,
+                joints,
+                &points,
+                Matrix3::identity(),
+            );
+            let plate = paper
+                .clone()
+                .with_parallelograms(InverseParallelograms::always(perfect));
+            let mut shared = selection.extract(&truth);
+            shared.extend_from_slice(&[0.002, -0.001, 0.003, 0.4, -0.3, 0.2]);
+            let thetas: Vec<f64> = poses.iter().map(|p| p.theta + 0.01).collect();
+            let (r0, j0, t0) = linearised(&paper, &shared, &thetas);
+            let (r1, j1, t1) = linearised(&plate, &shared, &thetas);
+            let worst = |a: &[f64], b: &[f64]| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max)
+            };
+            let jacobian_worst = (0..j0.nrows())
+                .flat_map(|r| (0..j0.ncols()).map(move |c| (r, c)))
+                .map(|(r, c)| (j0[(r, c)] - j1[(r, c)]).abs())
+                .fold(0.0, f64::max);
+            let (c0, c1) = (
+                paper.context(&shared).unwrap(),
+                plate.context(&shared).unwrap(),
+            );
+            let d0: Vec<f64> = (0..thetas.len())
+                .map(|k| paper.position_discrepancy(&c0, thetas[k], k))
+                .collect();
+            let d1: Vec<f64> = (0..thetas.len())
+                .map(|k| plate.position_discrepancy(&c1, thetas[k], k))
+                .collect();
+            let largest = r0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(largest > 1e-3, "off the solution: {largest}");
+            assert!(worst(&r0, &r1) <= 1e-12, "residuals {}", worst(&r0, &r1));
+            assert!(jacobian_worst <= 1e-12, "Jacobian {jacobian_worst}");
+            assert!(worst(&t0, &t1) <= 1e-12, "theta column {}", worst(&t0, &t1));
+            assert!(
+                worst(&d0, &d1) <= 1e-12,
+                "discrepancies {}",
+                worst(&d0, &d1)
+            );
+            // The defects' own columns are not zero there: omega reacts to them.
+            let mut names = selection.names();
+            names.extend(PARALLELOGRAM_PARAMETER_NAMES);
+            let with_defects = ParameterSelection::from_names(&names).unwrap();
+            let problem = InverseProblem::new(
+                &truth,
+                &truth,
+                &with_defects,
+                (0..poses.len()).map(|k| paper.joints(k)).collect(),
+                &points,
+                Matrix3::identity(),
+            );
+            let mut x = with_defects.extract(&truth);
+            x.extend_from_slice(&shared[selection.len()..]);
+            let (r2, j2, _) = linearised(&problem, &x, &thetas);
+            assert!(worst(&r0, &r2) <= 1e-12);
+            let smallest_defect_column = (selection.len()..with_defects.len())
+                .map(|c| {
+                    (0..j2.nrows())
+                        .map(|r| j2[(r, c)].abs())
+                        .fold(0.0, f64::max)
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(smallest_defect_column > 1e-3, "{smallest_defect_column}");
         }
     }
 }

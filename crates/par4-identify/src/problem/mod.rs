@@ -7,6 +7,8 @@
 //! - [`position`]: the measured points themselves with the tracker frame (eq. 22-25);
 //! - [`inverse`]: the joint residuals of the closed-form IKM at the registered points, with a
 //!   plate rotation per point (block sparse);
+//! - [`inverse_parallelogram`]: the same residuals with non-perfect forearm parallelograms (the
+//!   plate's small rotation explicit given the pose and the measured joints);
 //! - [`point_noise`]: how the noise of the measured points reaches the distances, for the
 //!   uncertainty of the estimates;
 //! - [`tracking`]: how the nested formulations follow each point's assembly mode;
@@ -16,6 +18,7 @@
 pub(crate) mod distance;
 pub(crate) mod distance_streamed;
 pub(crate) mod inverse;
+pub(crate) mod inverse_parallelogram;
 pub(crate) mod parallelogram;
 pub(crate) mod point_noise;
 pub(crate) mod position;

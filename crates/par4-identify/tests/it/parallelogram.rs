@@ -285,8 +285,8 @@ fn perfect_parallelograms_identify_as_the_papers_model() {
 }
 
 /// The four `plate_bar_radial` together are refused before any solve, with the constant turn
-/// about z0 named; defects without a `[parallelogram]` section, and the inverse formulation,
-/// are refused with their typed errors.
+/// about z0 named, by the distance and the inverse formulations alike; defects without a
+/// `[parallelogram]` section, and the outlier test, are refused with their typed errors.
 #[test]
 fn invisible_combinations_are_named_and_refused() {
     let mut rng = common::rng(11);
@@ -342,14 +342,30 @@ fn invisible_combinations_are_named_and_refused() {
         identify_distances(&Geometry::par4_nominal(), &campaign, &pairs, &options_for(visible.clone())),
         Err(IdentifyError::DefectsWithoutParallelogram { name }) if name == "rod_difference0"
     ));
-    let inverse = IdentifyOptions {
+    // The inverse formulation sees the same: every defect refused with the constant turn
+    // named, the visible ones accepted.
+    let inverse = |selection: &ParameterSelection| IdentifyOptions {
         formulation: par4_identify::Formulation::Ikm,
-        ..options_for(visible.clone())
+        ..options_for(selection.clone())
     };
-    assert!(matches!(
-        identify(&nominal, &campaign, &pairs, &inverse),
-        Err(IdentifyError::DefectsNotModelled { .. })
-    ));
+    match identify(&nominal, &campaign, &pairs, &inverse(&all)) {
+        Err(IdentifyError::RankDeficient {
+            rank,
+            parameters,
+            combinations,
+        }) => {
+            println!("inverse formulation: rank {rank} of {parameters}:\n{combinations}");
+            assert_eq!(parameters, 46 + 6, "the frame's 6 with the selection");
+            assert_eq!(rank, 45 + 6, "one combination is invisible");
+            assert!(
+                combinations.contains("constant turn of the plate about z0"),
+                "{combinations}"
+            );
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    let accepted = identify(&nominal, &campaign, &pairs, &inverse(&visible)).unwrap();
+    assert!(accepted.identification.report.termination.converged());
     assert!(matches!(
         identify(&nominal, &campaign, &pairs, &IdentifyOptions { selection: visible, ..IdentifyOptions::default() }),
         Err(IdentifyError::DefectsNotModelled { what }) if what == "the outlier test"
@@ -637,4 +653,204 @@ fn positions_identify_the_defects() {
     );
     assert!(found.identification.after.rms_mm < 1e-6);
     assert!(worst < 1e-5, "worst {worst}");
+}
+
+/// Robots with random errors of the paper's 22 parameters and random defects (+-0.05 mm and
+/// deg), 120 poses, identified from the nominal with its perfect parallelograms with the
+/// paper's 22 and the 23 visible defects by the inverse formulation (`formulation = "ikm"`):
+/// the IKM residuals back at the level of the same K on robots with perfect parallelograms
+/// identified with the paper's 22 (the noise), and over the campaigns every estimate's error
+/// (against the truth in the gauge `plate_bar_radial0 = 0`) divided by its reported standard
+/// deviation spreads like a standard normal (rms about 1, none beyond 4.5).
+#[test]
+fn ikm_identifies_the_defects_within_their_standard_deviations() {
+    let campaigns = 30;
+    let mut rng = common::rng(4049);
+    let selection = paper_and_visible_defects();
+    let mut names = ParameterSelection::paper_default().names();
+    names.push("defects");
+    let all = ParameterSelection::from_names(&names).unwrap();
+    let nominal = nominal_with_perfect_parallelograms();
+    let template = perfect_fixture_parallelograms();
+    let ikm = |selection: &ParameterSelection| IdentifyOptions {
+        formulation: par4_identify::Formulation::Ikm,
+        ..options_for(selection.clone())
+    };
+    let mut direction = None;
+    let (mut paper_sq, mut defect_sq, mut worst_ratio) = (0.0, 0.0, 0.0f64);
+    let (mut rms_with, mut rms_reference, mut rms_ignored) = (Vec::new(), Vec::new(), Vec::new());
+    let mut distance_rms = Vec::new();
+    for run in 0..campaigns {
+        let k_truth = common::random_truth(&mut rng, 2.0, 0.2);
+        let truth = k_truth
+            .with_parallelogram(Some(random_defects(&mut rng, &template, 0.05)))
+            .unwrap();
+        let (joints, points) = campaign_with_defects(&mut rng, &truth, 120, NOISE_MM);
+        let campaign = Campaign::new(joints, points).unwrap();
+        let pairs = PairSelection::Consecutive.pairs(campaign.len()).unwrap();
+        let direction = direction
+            .get_or_insert_with(|| constant_turn_direction(&nominal, &campaign, &all))
+            .clone();
+        let found = identify(&nominal, &campaign, &pairs, &ikm(&selection))
+            .unwrap_or_else(|e| panic!("run {run}: {e}"));
+        let inverse = found
+            .inverse
+            .as_ref()
+            .expect("the inverse formulation's result");
+        assert!(
+            inverse.report.termination.converged(),
+            "run {run}: {:?}",
+            inverse.report.termination
+        );
+        assert!(
+            inverse.excluded.is_empty(),
+            "run {run}: {:?}",
+            inverse.excluded
+        );
+        rms_with.push(inverse.after.rms_mm);
+        distance_rms.push(found.identification.after.rms_mm);
+        let x = selection.extract(&inverse.geometry);
+        let t = truth_in_gauge(&truth, &all, &direction, &selection);
+        let std = &inverse.uncertainty.std;
+        for c in 0..selection.len() {
+            let ratio = (x[c] - t[c]) / std[c];
+            if c < 22 {
+                paper_sq += ratio * ratio;
+            } else {
+                defect_sq += ratio * ratio;
+            }
+            worst_ratio = worst_ratio.max(ratio.abs());
+        }
+        // The same campaign with the paper's 22 alone, the defects ignored.
+        let paper = ParameterSelection::paper_default();
+        let ignored = identify(&Geometry::par4_nominal(), &campaign, &pairs, &ikm(&paper))
+            .unwrap_or_else(|e| panic!("run {run}, defects ignored: {e}"));
+        rms_ignored.push(ignored.inverse.as_ref().unwrap().after.rms_mm);
+        // The same K with perfect parallelograms, the paper's 22 on the paper's path.
+        let (joints, points) = campaign_with_defects(&mut rng, &k_truth, 120, NOISE_MM);
+        let campaign = Campaign::new(joints, points).unwrap();
+        let reference = identify(&Geometry::par4_nominal(), &campaign, &pairs, &ikm(&paper))
+            .unwrap_or_else(|e| panic!("run {run}, perfect robot: {e}"));
+        rms_reference.push(reference.inverse.as_ref().unwrap().after.rms_mm);
+    }
+    let paper_rms = (paper_sq / (22 * campaigns) as f64).sqrt();
+    let defect_rms = (defect_sq / ((selection.len() - 22) * campaigns) as f64).sqrt();
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    println!(
+        "{campaigns} campaigns, 120 poses, formulation ikm: IKM residual rms after, median / max: {:.4} / {:.4} mm with the defects identified, {:.4} / {:.4} mm on the same K with perfect parallelograms, {:.4} / {:.4} mm with the defects ignored; consecutive distance rms after, max {:.4} mm; error/std rms: paper's 22 {paper_rms:.3}, defects {defect_rms:.3}, worst |error/std| {worst_ratio:.2}",
+        median(&rms_with),
+        max(&rms_with),
+        median(&rms_reference),
+        max(&rms_reference),
+        median(&rms_ignored),
+        max(&rms_ignored),
+        max(&distance_rms),
+    );
+    let level = median(&rms_with) / median(&rms_reference);
+    assert!(
+        (0.85..1.15).contains(&level),
+        "IKM residuals at the noise: ratio {level}"
+    );
+    assert!(max(&rms_with) < 1.5 * max(&rms_reference), "{rms_with:?}");
+    assert!(
+        max(&distance_rms) < 0.03,
+        "distances at the noise: {distance_rms:?}"
+    );
+    assert!(
+        (0.8..1.25).contains(&paper_rms),
+        "paper's 22: error/std rms {paper_rms}"
+    );
+    assert!(
+        (0.8..1.25).contains(&defect_rms),
+        "defects: error/std rms {defect_rms}"
+    );
+    assert!(worst_ratio < 4.5, "worst error/std {worst_ratio}");
+}
+
+/// The two-stage default (the inverse stage, then the distance solve from its estimate) with
+/// the defects selected reaches the optimum of the distance formulation started at the truth;
+/// the inverse formulation already puts the defects within a few of its standard deviations of
+/// the truth, where the nominal's zero is many of them away.
+#[test]
+fn two_stage_default_reaches_the_distance_optimum_with_the_defects() {
+    let mut rng = common::rng(613);
+    // Defects large enough (+-0.2 mm and deg) that the nominal's zero is far from them.
+    let mut defects = random_defects(&mut rng, &perfect_fixture_parallelograms(), 0.2);
+    defects.chains[0].plate_bar_radial = 0.0;
+    let truth = common::random_truth(&mut rng, 2.0, 0.2)
+        .with_parallelogram(Some(defects))
+        .unwrap();
+    let (joints, points) = campaign_with_defects(&mut rng, &truth, 120, NOISE_MM);
+    let campaign = Campaign::new(joints, points).unwrap();
+    let selection = paper_and_visible_defects();
+    let nominal = nominal_with_perfect_parallelograms();
+    // The truth's selected values with the nominal's fixed ones: the same model as the
+    // nominal's, started elsewhere.
+    let at_truth = selection
+        .geometry_of(&nominal, &selection.extract(&truth))
+        .unwrap();
+    for pairs in [PairSelection::Consecutive, PairSelection::All] {
+        let pairs = pairs.pairs(campaign.len()).unwrap();
+        let two_stage =
+            identify_distances(&nominal, &campaign, &pairs, &options_for(selection.clone()))
+                .unwrap();
+        let stage = two_stage.inverse_stage.as_ref().expect("an inverse stage");
+        assert!(stage.termination.converged(), "{:?}", stage.termination);
+        assert!(stage.not_used.is_none(), "{:?}", stage.not_used);
+        let from_truth = identify_distances(
+            &at_truth,
+            &campaign,
+            &pairs,
+            &IdentifyOptions {
+                start: par4_identify::Start::Nominal,
+                ..options_for(selection.clone())
+            },
+        )
+        .unwrap();
+        assert!(two_stage.report.termination.converged());
+        assert!(from_truth.report.termination.converged());
+        let (a, b) = (
+            selection.extract(&two_stage.geometry),
+            selection.extract(&from_truth.geometry),
+        );
+        let std = &from_truth.uncertainty.std;
+        let worst = (0..selection.len())
+            .map(|c| (a[c] - b[c]).abs() / std[c])
+            .fold(0.0, f64::max);
+        // The inverse formulation's own estimate of the defects, against the truth.
+        let inverse =
+            par4_identify::identify_inverse(&nominal, &campaign, &options_for(selection.clone()))
+                .unwrap();
+        let (s, t) = (
+            selection.extract(&inverse.geometry),
+            selection.extract(&truth),
+        );
+        let inverse_std = &inverse.uncertainty.std;
+        let stage_defects = (22..selection.len())
+            .map(|c| (s[c] - t[c]).abs() / inverse_std[c])
+            .fold(0.0, f64::max);
+        let nominal_defects = (22..selection.len())
+            .map(|c| t[c].abs() / inverse_std[c])
+            .fold(0.0, f64::max);
+        println!(
+            "{} pairs: two-stage against the distance optimum from the truth, worst |difference|/std {worst:.2e}, rms after {:.6} / {:.6} mm; the inverse formulation's defects from the truth, worst {stage_defects:.2} of its std (the nominal's zero: {nominal_defects:.2})",
+            pairs.len(),
+            two_stage.after.rms_mm,
+            from_truth.after.rms_mm
+        );
+        assert!(worst < 1e-3, "worst difference {worst} std");
+        assert!(
+            (two_stage.after.rms_mm - from_truth.after.rms_mm).abs() <= 1e-9,
+            "{} {}",
+            two_stage.after.rms_mm,
+            from_truth.after.rms_mm
+        );
+        assert!(stage_defects < 4.5, "{stage_defects}");
+        assert!(nominal_defects > 3.0 * stage_defects, "{nominal_defects}");
+    }
 }
