@@ -77,8 +77,9 @@ pub(crate) struct InverseContext {
     /// The frame correction R(phi, gamma, psi) and its three partial derivatives.
     rotation: [Matrix3<f64>; 4],
     origin: Vector3<f64>,
-    /// The model with the parallelograms, when the problem has them.
-    plate: Option<PlateContext>,
+    /// The model with the parallelograms, when the problem has them (boxed: the paper's path
+    /// moves contexts by value, and a None box adds one word to them).
+    plate: Option<Box<PlateContext>>,
 }
 
 impl<'a> InverseProblem<'a> {
@@ -174,7 +175,7 @@ impl<'a> InverseProblem<'a> {
         let n = self.selection.len();
         let geometry = self.geometry(x)?;
         let plate = match &self.parallelograms {
-            Some(p) => Some(p.context(&geometry, self.selection, &x[..n])?),
+            Some(p) => Some(Box::new(p.context(&geometry, self.selection, &x[..n])?)),
             None => None,
         };
         Some(InverseContext {
@@ -187,6 +188,7 @@ impl<'a> InverseProblem<'a> {
 
     /// B'_0 of point k at plate rotation theta: its robot-frame position, less the turn of
     /// the reflector's lever arm when the plate turns; None when that cannot be evaluated.
+    #[inline]
     pub(crate) fn plate_position(
         &self,
         context: &InverseContext,
@@ -331,7 +333,12 @@ impl<'a> InverseProblem<'a> {
         let mut coupled = vec![0.0; 3 * ns];
         let mut total = PointNoise::zeros(ns);
         for (k, &theta) in thetas.iter().enumerate() {
-            let t = self.point_jacobian(&context, theta, k, 0, &mut rows.as_mut())?;
+            let t = match &context.plate {
+                Some(plate) => {
+                    self.plate_point_jacobian(plate, &context, theta, k, 0, &mut rows.as_mut())?
+                }
+                None => self.point_jacobian(&context, theta, k, 0, &mut rows.as_mut())?,
+            };
             let tt: f64 = t.iter().map(|v| v * v).sum();
             let translation = |i: usize, a: usize| rows[(i, ns - 3 + a)];
             for c in 0..ns {
@@ -380,9 +387,6 @@ impl<'a> InverseProblem<'a> {
         j: usize,
         shared: &mut MatMut<'_, f64>,
     ) -> Option<[f64; 4]> {
-        if let Some(plate) = &context.plate {
-            return self.plate_point_jacobian(plate, context, theta, k, j, shared);
-        }
         let n = self.selection.len();
         let [_, d_phi, d_gamma, d_psi] = &context.rotation;
         let p = self.position(context, k);
@@ -421,7 +425,10 @@ impl<'a> InverseProblem<'a> {
         Some(theta_entries)
     }
 
-    /// [`Self::point_jacobian`] with the parallelograms.
+    /// [`Self::point_jacobian`] with the parallelograms. Kept out of line, so that the paper's
+    /// path compiles as it did without it.
+    #[cold]
+    #[inline(never)]
     fn plate_point_jacobian(
         &self,
         plate: &PlateContext,
@@ -454,6 +461,52 @@ impl<'a> InverseProblem<'a> {
             }
         }
         Some(d.theta)
+    }
+}
+
+impl InverseProblem<'_> {
+    /// [`BlockSparseProblem::residuals`] with the parallelograms, point by point (out of line,
+    /// as [`Self::plate_point_jacobian`]).
+    #[cold]
+    #[inline(never)]
+    fn plate_residuals(
+        &self,
+        plate: &PlateContext,
+        context: &InverseContext,
+        blocks: Range<usize>,
+        private: &[f64],
+        residuals: &mut [f64],
+    ) -> Result<(), EvaluationFailed> {
+        for ((k, &theta), out) in blocks.zip(private).zip(residuals.chunks_exact_mut(4)) {
+            let p = self.position(context, k);
+            let r = plate
+                .residuals(&p, theta, &self.joints[k], &self.weights)
+                .ok_or(EvaluationFailed)?;
+            out.copy_from_slice(&r);
+        }
+        Ok(())
+    }
+
+    /// [`BlockSparseProblem::jacobian`] with the parallelograms (out of line, as
+    /// [`Self::plate_point_jacobian`]).
+    #[cold]
+    #[inline(never)]
+    fn plate_jacobian(
+        &self,
+        plate: &PlateContext,
+        context: &InverseContext,
+        blocks: Range<usize>,
+        private: &[f64],
+        mut shared: MatMut<'_, f64>,
+        private_column: &mut [f64],
+    ) -> Result<(), EvaluationFailed> {
+        for (j, (k, &theta)) in blocks.zip(private).enumerate() {
+            let entries = self
+                .plate_point_jacobian(plate, context, theta, k, j, &mut shared)
+                .ok_or(EvaluationFailed)?;
+            private_column[4 * j..4 * j + 4].copy_from_slice(&entries);
+        }
+        Ok(())
     }
 }
 
@@ -506,14 +559,7 @@ impl BlockSparseProblem for InverseProblem<'_> {
         residuals: &mut [f64],
     ) -> Result<(), EvaluationFailed> {
         if let Some(plate) = &context.plate {
-            for ((k, &theta), out) in blocks.zip(private).zip(residuals.chunks_exact_mut(4)) {
-                let p = self.position(context, k);
-                let r = plate
-                    .residuals(&p, theta, &self.joints[k], &self.weights)
-                    .ok_or(EvaluationFailed)?;
-                out.copy_from_slice(&r);
-            }
-            return Ok(());
+            return self.plate_residuals(plate, context, blocks, private, residuals);
         }
         const GROUP: usize = 32;
         let mut poses = [Pose::new(0.0, 0.0, 0.0, 0.0); GROUP];
@@ -556,6 +602,9 @@ impl BlockSparseProblem for InverseProblem<'_> {
         mut shared: MatMut<'_, f64>,
         private_column: &mut [f64],
     ) -> Result<(), EvaluationFailed> {
+        if let Some(plate) = &context.plate {
+            return self.plate_jacobian(plate, context, blocks, private, shared, private_column);
+        }
         for (j, (k, &theta)) in blocks.zip(private).enumerate() {
             let entries = self
                 .point_jacobian(context, theta, k, j, &mut shared)

@@ -198,6 +198,8 @@ impl PlateContext {
     }
 
     /// B'_0 of a point measured at X0 = `measured` (the measured point less omega x r).
+    #[cold]
+    #[inline(never)]
     pub(crate) fn plate_position(
         &self,
         measured: &Vector3<f64>,
@@ -215,6 +217,8 @@ impl PlateContext {
     }
 
     /// The four residuals w_i wrap(q_i - q*_i) of a point.
+    #[cold]
+    #[inline(never)]
     pub(crate) fn residuals(
         &self,
         measured: &Vector3<f64>,
@@ -238,6 +242,8 @@ impl PlateContext {
 
     /// The residuals of a point and their derivatives with respect to X0 and theta, and to the
     /// selectable parameters when `parameters` is set.
+    #[cold]
+    #[inline(never)]
     pub(crate) fn linearise(
         &self,
         measured: &Vector3<f64>,
