@@ -379,6 +379,7 @@ impl<'a> InverseProblem<'a> {
 
     /// The Jacobian rows of point k at plate rotation theta: the shared entries of its 4
     /// residuals into rows `4 j..4 j + 4` of `shared` and the theta entries returned.
+    #[inline(always)]
     fn point_jacobian(
         &self,
         context: &InverseContext,
