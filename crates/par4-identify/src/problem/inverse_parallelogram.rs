@@ -11,7 +11,7 @@
 //!
 //! the reflector's position and the three orientation equations (the normal equations of the
 //! weighted least squares of the four chains' g_i). H is linear in omega and depends on X only
-//! through the forearm directions, so Newton from (X0, 0) converges in two or three steps; with
+//! through the forearm directions, so Newton from (X0, 0) converges fast (quadratically); with
 //! every defect zero, E is zero there and y = (X0, 0) exactly.
 //!
 //! Chain i's closure is then the paper's with the plate-side attachment moved by the plate's
@@ -39,7 +39,7 @@ use par4_model::{
 use crate::ParameterSelection;
 use crate::selection::SELECTABLE_PARAMETER_COUNT;
 
-/// Newton steps on the plate state at most; two or three are enough (H is linear in omega).
+/// Newton steps on the plate state at most; H is linear in omega, so a few are enough.
 const PLATE_STEPS: usize = 12;
 
 /// The plate state is solved when the last step moved B'_0 by less than this (mm), omega
