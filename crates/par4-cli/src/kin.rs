@@ -18,10 +18,21 @@ const JOINT_COLUMNS: [&str; 4] = ["q0", "q1", "q2", "q3"];
 /// The largest round-trip error `par4 compensate` accepts, as a length at the plate (mm).
 pub const ROUND_TRIP_TOLERANCE_MM: f64 = 1e-9;
 
-/// Loads a geometry file; the model's errors already name the file and the key.
+/// Loads a geometry file; the model's errors already name the file and the key. A geometry
+/// whose `[parallelogram]` section has defects is refused: these commands use the paper's
+/// kinematics (with the tilts), whose poses and joints would silently ignore the defects.
 pub fn load_geometry(path: &Path) -> Result<Geometry, CliError> {
-    Geometry::load(path)
-        .map_err(|e| CliError::input(anyhow::Error::new(e).context("cannot load the geometry")))
+    let geometry = Geometry::load(path)
+        .map_err(|e| CliError::input(anyhow::Error::new(e).context("cannot load the geometry")))?;
+    match geometry.parallelogram {
+        Some(p) if !p.is_perfect() => Err(CliError::input(anyhow!(
+            "{}: the [parallelogram] section has defects, which `par4 ikm`, `par4 fkm` and \
+             `par4 compensate` do not model (their results would be those of perfect \
+             parallelograms); remove the section to use the paper's kinematics knowingly",
+            path.display()
+        ))),
+        _ => Ok(geometry),
+    }
 }
 
 fn read_poses(path: &Path) -> Result<(NumericColumns<4>, Vec<Pose>), CliError> {
@@ -214,6 +225,22 @@ impl RoundTrip {
 mod tests {
     use super::*;
     use crate::exit::ExitKind;
+
+    /// A geometry with parallelogram defects is refused by the kinematics commands, naming
+    /// the file; the paper's geometry loads.
+    #[test]
+    fn geometries_with_parallelogram_defects_are_refused() {
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
+        let defects = fixtures.join("parallelogram/defects.toml");
+        let error = load_geometry(&defects).expect_err("defects are not modelled");
+        assert_eq!(error.kind, ExitKind::Input);
+        let message = format!("{:#}", error.source);
+        assert!(
+            message.contains("defects.toml") && message.contains("[parallelogram]"),
+            "{message}"
+        );
+        assert!(load_geometry(&fixtures.join("par4_nominal.toml")).is_ok());
+    }
 
     /// A refused cold FKM answer exits 2 with the row named; a row that cannot be assembled
     /// stays an input error.
