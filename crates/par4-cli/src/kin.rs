@@ -8,7 +8,7 @@ use std::path::Path;
 
 use anyhow::anyhow;
 use par4_identify::{CsvTable, NumericColumns, read_numeric_columns};
-use par4_model::{Geometry, Joints, Kinematics, ModelError, Pose};
+use par4_model::{Geometry, Joints, ModelError, ParallelogramKinematics, Pose};
 
 use crate::exit::CliError;
 
@@ -18,21 +18,18 @@ const JOINT_COLUMNS: [&str; 4] = ["q0", "q1", "q2", "q3"];
 /// The largest round-trip error `par4 compensate` accepts, as a length at the plate (mm).
 pub const ROUND_TRIP_TOLERANCE_MM: f64 = 1e-9;
 
-/// Loads a geometry file; the model's errors already name the file and the key. A geometry
-/// whose `[parallelogram]` section has defects is refused: these commands use the paper's
-/// kinematics (with the tilts), whose poses and joints would silently ignore the defects.
+/// Loads a geometry file; the model's errors already name the file and the key.
 pub fn load_geometry(path: &Path) -> Result<Geometry, CliError> {
-    let geometry = Geometry::load(path)
-        .map_err(|e| CliError::input(anyhow::Error::new(e).context("cannot load the geometry")))?;
-    match geometry.parallelogram {
-        Some(p) if !p.is_perfect() => Err(CliError::input(anyhow!(
-            "{}: the [parallelogram] section has defects, which `par4 ikm`, `par4 fkm` and \
-             `par4 compensate` do not model (their results would be those of perfect \
-             parallelograms); remove the section to use the paper's kinematics knowingly",
-            path.display()
-        ))),
-        _ => Ok(geometry),
-    }
+    Geometry::load(path)
+        .map_err(|e| CliError::input(anyhow::Error::new(e).context("cannot load the geometry")))
+}
+
+/// The kinematics of a geometry file: with a `[parallelogram]` section the model of its
+/// non-perfect parallelograms (poses are B'_0 and theta, as in the paper's model; the plate's
+/// small defect rotation omega follows from the joints and is not commanded), without one
+/// exactly the paper's (with the tilts).
+fn load_model(path: &Path) -> Result<ParallelogramKinematics, CliError> {
+    Ok(load_geometry(path)?.parallelogram_kinematics())
 }
 
 fn read_poses(path: &Path) -> Result<(NumericColumns<4>, Vec<Pose>), CliError> {
@@ -47,17 +44,20 @@ fn read_poses(path: &Path) -> Result<(NumericColumns<4>, Vec<Pose>), CliError> {
 
 /// The IKM of every pose; a failure names the row of the first pose that failed.
 fn ikm_rows(
-    model: &Kinematics,
+    model: &ParallelogramKinematics,
     table: &NumericColumns<4>,
     poses: &[Pose],
 ) -> Result<Vec<Joints>, CliError> {
     let mut joints = vec![Joints::default(); poses.len()];
-    model.ikm_batch(poses, &mut joints).map_err(|e| match e {
-        ModelError::Batch { index, source } => {
-            CliError::input(anyhow!("{}: {source}", table.at(index)))
-        }
-        other => CliError::input(anyhow!("{}: {other}", table.source)),
-    })?;
+    let mut rotations = vec![[0.0; 3]; poses.len()];
+    model
+        .ikm_batch(poses, &mut joints, &mut rotations)
+        .map_err(|e| match e {
+            ModelError::Batch { index, source } => {
+                CliError::input(anyhow!("{}: {source}", table.at(index)))
+            }
+            other => CliError::input(anyhow!("{}: {other}", table.source)),
+        })?;
     Ok(joints)
 }
 
@@ -71,7 +71,7 @@ fn joints_csv(joints: &[Joints]) -> String {
 
 /// `par4 ikm`: joint readings (deg) for the poses of `poses_file` (mm, deg).
 pub fn ikm(params: &Path, poses_file: &Path) -> Result<String, CliError> {
-    let model = load_geometry(params)?.kinematics();
+    let model = load_model(params)?;
     let (table, poses) = read_poses(poses_file)?;
     let joints = ikm_rows(&model, &table, &poses)?;
     tracing::info!("ikm: {} poses from {}", poses.len(), table.source);
@@ -85,7 +85,7 @@ pub fn fkm(
     joints_file: &Path,
     guess_file: Option<&Path>,
 ) -> Result<String, CliError> {
-    let model = load_geometry(params)?.kinematics();
+    let model = load_model(params)?;
     let table = read_numeric_columns(joints_file, JOINT_COLUMNS).map_err(CliError::input)?;
     let guesses = match guess_file {
         Some(path) => {
@@ -110,6 +110,7 @@ pub fn fkm(
             Some(g) => model.fkm(&joints, &g[index]),
             None => model.fkm_cold(&joints),
         }
+        .map(|plate| plate.pose)
         .map_err(|e| fkm_row_error(&e, &table.at(index)))?;
         out.numbers([pose.x, pose.y, pose.z, pose.theta.to_degrees()]);
     }
@@ -151,12 +152,12 @@ pub struct RoundTrip {
 }
 
 fn round_trip(
-    model: &Kinematics,
+    model: &ParallelogramKinematics,
     table: &NumericColumns<4>,
     poses: &[Pose],
     joints: &[Joints],
 ) -> Result<RoundTrip, CliError> {
-    let h = model.geometry().h;
+    let h = model.perfect().geometry().h;
     let mut trip = RoundTrip {
         position_mm: 0.0,
         theta_deg: 0.0,
@@ -167,7 +168,8 @@ fn round_trip(
     for (index, (pose, q)) in poses.iter().zip(joints).enumerate() {
         let back = model
             .fkm(q, pose)
-            .map_err(|e| CliError::input(anyhow!("{}: round trip: {e}", table.at(index))))?;
+            .map_err(|e| CliError::input(anyhow!("{}: round trip: {e}", table.at(index))))?
+            .pose;
         let position =
             ((back.x - pose.x).powi(2) + (back.y - pose.y).powi(2) + (back.z - pose.z).powi(2))
                 .sqrt();
@@ -190,7 +192,7 @@ fn round_trip(
 /// by a round trip through the FKM of the same geometry. Returns the commands and the check;
 /// a round trip beyond [`ROUND_TRIP_TOLERANCE_MM`] is a numerical failure.
 pub fn compensate(params: &Path, poses_file: &Path) -> Result<(String, RoundTrip), CliError> {
-    let model = load_geometry(params)?.kinematics();
+    let model = load_model(params)?;
     let (table, poses) = read_poses(poses_file)?;
     let joints = ikm_rows(&model, &table, &poses)?;
     let trip = round_trip(&model, &table, &poses, &joints)?;
@@ -226,20 +228,70 @@ mod tests {
     use super::*;
     use crate::exit::ExitKind;
 
-    /// A geometry with parallelogram defects is refused by the kinematics commands, naming
-    /// the file; the paper's geometry loads.
+    /// With parallelogram defects, `compensate` gives the joints that put B'_0 where asked
+    /// under the model of those parallelograms (its round trip within tolerance), which differ
+    /// from the paper's IKM by what the defects move; `fkm` of those joints gives the poses
+    /// back, and `ikm` the same joints.
     #[test]
-    fn geometries_with_parallelogram_defects_are_refused() {
+    fn compensation_models_the_parallelogram_defects() {
         let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
-        let defects = fixtures.join("parallelogram/defects.toml");
-        let error = load_geometry(&defects).expect_err("defects are not modelled");
-        assert_eq!(error.kind, ExitKind::Input);
-        let message = format!("{:#}", error.source);
+        let params = fixtures.join("parallelogram/defects.toml");
+        let dir = std::env::temp_dir().join(format!("par4-kin-defects-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let poses_file = dir.join("poses.csv");
+        std::fs::write(
+            &poses_file,
+            "x,y,z,theta\n0,0,-500,0\n120,-80,-560,15\n-150,60,-420,-25\n",
+        )
+        .unwrap();
+        let (commands, trip) = compensate(&params, &poses_file).unwrap();
+        trip.check().unwrap();
+        assert_eq!(trip.count, 3);
+        let joints_file = dir.join("joints.csv");
+        std::fs::write(&joints_file, &commands).unwrap();
+        assert_eq!(ikm(&params, &poses_file).unwrap(), commands);
+        let back = fkm(&params, &joints_file, None).unwrap();
+        let paper = load_geometry(&params).unwrap().kinematics();
+        let rows = |text: &str| -> Vec<[f64; 4]> {
+            text.lines()
+                .skip(1)
+                .map(|l| {
+                    let v: Vec<f64> = l.split(',').map(|c| c.parse().unwrap()).collect();
+                    [v[0], v[1], v[2], v[3]]
+                })
+                .collect()
+        };
+        let asked = [
+            [0.0, 0.0, -500.0, 0.0],
+            [120.0, -80.0, -560.0, 15.0],
+            [-150.0, 60.0, -420.0, -25.0],
+        ];
+        let mut moved = 0.0_f64;
+        for ((pose, q), found) in asked.iter().zip(rows(&commands)).zip(rows(&back)) {
+            for c in 0..3 {
+                assert!(
+                    (found[c] - pose[c]).abs() < 1e-8,
+                    "{found:?} against {pose:?}"
+                );
+            }
+            assert!(
+                (found[3] - pose[3]).abs() < 1e-8,
+                "{found:?} against {pose:?}"
+            );
+            let by_paper = paper
+                .ikm(&Pose::from_degrees(pose[0], pose[1], pose[2], pose[3]))
+                .unwrap()
+                .to_degrees();
+            for c in 0..4 {
+                moved = moved.max((q[c] - by_paper[c]).abs());
+            }
+        }
+        // The fixture's defects (up to 0.05 mm and deg) move the commands measurably.
         assert!(
-            message.contains("defects.toml") && message.contains("[parallelogram]"),
-            "{message}"
+            moved > 1e-4,
+            "the defects changed the commands by {moved} deg"
         );
-        assert!(load_geometry(&fixtures.join("par4_nominal.toml")).is_ok());
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// A refused cold FKM answer exits 2 with the row named; a row that cannot be assembled
@@ -283,7 +335,7 @@ mod tests {
 
     #[test]
     fn the_round_trip_of_exact_commands_passes() {
-        let model = Geometry::par4_nominal().kinematics();
+        let model = Geometry::par4_nominal().parallelogram_kinematics();
         let poses = [
             Pose::from_degrees(0.0, -50.0, -400.0, 0.0),
             Pose::from_degrees(100.0, -20.0, -400.0, 15.0),
@@ -309,7 +361,7 @@ mod tests {
 
     #[test]
     fn a_round_trip_beyond_tolerance_is_a_numerical_failure_naming_the_row() {
-        let model = Geometry::par4_nominal().kinematics();
+        let model = Geometry::par4_nominal().parallelogram_kinematics();
         let poses = [
             Pose::from_degrees(0.0, -50.0, -400.0, 0.0),
             Pose::from_degrees(100.0, -20.0, -400.0, 15.0),
@@ -343,7 +395,7 @@ mod tests {
 
     #[test]
     fn an_unreachable_pose_names_its_line() {
-        let model = Geometry::par4_nominal().kinematics();
+        let model = Geometry::par4_nominal().parallelogram_kinematics();
         let poses = [
             Pose::from_degrees(0.0, -50.0, -400.0, 0.0),
             Pose::from_degrees(0.0, -50.0, -2000.0, 0.0),
