@@ -694,6 +694,111 @@ mod tests {
         }
     }
 
+    fn poses() -> Vec<Pose> {
+        (0..6)
+            .map(|k| {
+                let t = k as f64;
+                Pose::from_degrees(
+                    120.0 * (0.9 * t).sin(),
+                    -50.0 + 110.0 * (1.3 * t).cos(),
+                    -450.0 + 60.0 * (0.5 * t).sin(),
+                    20.0 * (1.1 * t).sin(),
+                )
+            })
+            .collect()
+    }
+
+    /// The residuals and the Jacobian (shared columns, theta column) of `problem` at
+    /// (`shared`, `thetas`).
+    fn linearised(
+        problem: &InverseProblem<'_>,
+        shared: &[f64],
+        thetas: &[f64],
+    ) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
+        let m = 4 * thetas.len();
+        let context = problem.context(shared).unwrap();
+        let mut r = vec![0.0; m];
+        problem
+            .residuals(&context, 0..thetas.len(), thetas, &mut r)
+            .unwrap();
+        let mut jacobian = Mat::<f64>::zeros(m, shared.len());
+        let mut private_column = vec![0.0; m];
+        problem
+            .jacobian(
+                &context,
+                0..thetas.len(),
+                thetas,
+                jacobian.as_mut(),
+                &mut private_column,
+            )
+            .unwrap();
+        (r, jacobian, private_column)
+    }
+
+    /// The Jacobian of `problem` over the shared unknowns (the selection's, then the frame's
+    /// six: three angles, three lengths) and the plate rotations at (`shared`, `thetas`),
+    /// against central differences of its residuals.
+    fn check_jacobian(
+        problem: &InverseProblem<'_>,
+        selection: &ParameterSelection,
+        shared: &[f64],
+        thetas: &[f64],
+    ) -> Result<(), TestCaseError> {
+        let (_, jacobian, private_column) = linearised(problem, shared, thetas);
+        let (m, n) = (4 * thetas.len(), shared.len());
+        let residuals_at = |shared: &[f64], thetas: &[f64]| {
+            let context = problem.context(shared).unwrap();
+            let mut r = vec![0.0; m];
+            problem
+                .residuals(&context, 0..thetas.len(), thetas, &mut r)
+                .unwrap();
+            r
+        };
+        let kinds = selection.kinds();
+        for c in 0..n {
+            let angle = if c < selection.len() {
+                kinds[c] == par4_model::ParameterKind::Angle
+            } else {
+                c < selection.len() + 3
+            };
+            let step = if angle { 1e-6 } else { 1e-4 };
+            let (mut plus, mut minus) = (shared.to_vec(), shared.to_vec());
+            plus[c] += step;
+            minus[c] -= step;
+            let (rp, rm) = (residuals_at(&plus, thetas), residuals_at(&minus, thetas));
+            let name = if c < selection.len() {
+                selection.names()[c]
+            } else {
+                "frame"
+            };
+            for row in 0..m {
+                let fd = (rp[row] - rm[row]) / (2.0 * step);
+                let analytic = jacobian[(row, c)];
+                prop_assert!(
+                    (fd - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
+                    "row {row}, column {c} ({name}): {analytic} vs {fd}"
+                );
+            }
+        }
+        for k in 0..thetas.len() {
+            let step = 1e-6;
+            let (mut plus, mut minus) = (thetas.to_vec(), thetas.to_vec());
+            plus[k] += step;
+            minus[k] -= step;
+            let (rp, rm) = (residuals_at(shared, &plus), residuals_at(shared, &minus));
+            for i in 0..4 {
+                let row = 4 * k + i;
+                let fd = (rp[row] - rm[row]) / (2.0 * step);
+                prop_assert!(
+                    (fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0),
+                    "theta {k}, chain {i}: {} vs {fd}",
+                    private_column[row]
+                );
+            }
+        }
+        Ok(())
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
@@ -717,17 +822,7 @@ mod tests {
                 truth.chains[3].tilt = truth.chains[1].tilt;
             }
             let model = truth.kinematics();
-            let poses: Vec<Pose> = (0..6)
-                .map(|k| {
-                    let t = k as f64;
-                    Pose::from_degrees(
-                        120.0 * (0.9 * t).sin(),
-                        -50.0 + 110.0 * (1.3 * t).cos(),
-                        -450.0 + 60.0 * (0.5 * t).sin(),
-                        20.0 * (1.1 * t).sin(),
-                    )
-                })
-                .collect();
+            let poses = poses();
             let joints: Vec<Joints> = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
             let points: Vec<[f64; 3]> = poses.iter().map(|p| p.position()).collect();
             let selection = selection(free);
@@ -738,52 +833,7 @@ mod tests {
             // Off the solution, so that the residuals are not zero.
             shared.extend_from_slice(&[0.002, -0.001, 0.003, 0.4, -0.3, 0.2]);
             let thetas: Vec<f64> = poses.iter().map(|p| p.theta + 0.01).collect();
-            let (m, n) = (4 * poses.len(), shared.len());
-            let context = problem.context(&shared).unwrap();
-            let mut jacobian = Mat::<f64>::zeros(m, n);
-            let mut private_column = vec![0.0; m];
-            problem
-                .jacobian(&context, 0..poses.len(), &thetas, jacobian.as_mut(), &mut private_column)
-                .unwrap();
-            let residuals_at = |shared: &[f64], thetas: &[f64]| {
-                let context = problem.context(shared).unwrap();
-                let mut r = vec![0.0; m];
-                problem.residuals(&context, 0..poses.len(), thetas, &mut r).unwrap();
-                r
-            };
-            let kinds = selection.kinds();
-            for c in 0..n {
-                let angle = if c < selection.len() {
-                    kinds[c] == par4_model::ParameterKind::Angle
-                } else {
-                    c < selection.len() + 3
-                };
-                let step = if angle { 1e-6 } else { 1e-4 };
-                let (mut plus, mut minus) = (shared.clone(), shared.clone());
-                plus[c] += step;
-                minus[c] -= step;
-                let (rp, rm) = (residuals_at(&plus, &thetas), residuals_at(&minus, &thetas));
-                for row in 0..m {
-                    let fd = (rp[row] - rm[row]) / (2.0 * step);
-                    let analytic = jacobian[(row, c)];
-                    prop_assert!(
-                        (fd - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
-                        "row {row}, column {c}: {analytic} vs {fd}"
-                    );
-                }
-            }
-            for k in 0..poses.len() {
-                let step = 1e-6;
-                let (mut plus, mut minus) = (thetas.clone(), thetas.clone());
-                plus[k] += step;
-                minus[k] -= step;
-                let (rp, rm) = (residuals_at(&shared, &plus), residuals_at(&shared, &minus));
-                for i in 0..4 {
-                    let row = 4 * k + i;
-                    let fd = (rp[row] - rm[row]) / (2.0 * step);
-                    prop_assert!((fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0));
-                }
-            }
+            check_jacobian(&problem, &selection, &shared, &thetas)?;
         }
     }
 
@@ -791,8 +841,8 @@ mod tests {
     /// against finite differences, and the paper's path reproduced at perfect parallelograms.
     mod parallelograms {
         use super::super::*;
+        use super::{check_jacobian, linearised, poses};
         use crate::problem::inverse_parallelogram::InverseParallelograms;
-        use faer::Mat;
         use par4_model::{
             PARALLELOGRAM_PARAMETER_COUNT, PARALLELOGRAM_PARAMETER_NAMES, ParallelogramGeometry,
             ParameterKind, parallelogram_parameter_kind,
@@ -814,47 +864,6 @@ mod tests {
                 chain.plate_joint = s;
             }
             p.with_defect_vector(defects).unwrap()
-        }
-
-        fn poses() -> Vec<Pose> {
-            (0..6)
-                .map(|k| {
-                    let t = k as f64;
-                    Pose::from_degrees(
-                        120.0 * (0.9 * t).sin(),
-                        -50.0 + 110.0 * (1.3 * t).cos(),
-                        -450.0 + 60.0 * (0.5 * t).sin(),
-                        20.0 * (1.1 * t).sin(),
-                    )
-                })
-                .collect()
-        }
-
-        /// The residuals and the Jacobian (shared columns, theta column) of `problem` at
-        /// (`shared`, `thetas`).
-        fn linearised(
-            problem: &InverseProblem<'_>,
-            shared: &[f64],
-            thetas: &[f64],
-        ) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
-            let m = 4 * thetas.len();
-            let context = problem.context(shared).unwrap();
-            let mut r = vec![0.0; m];
-            problem
-                .residuals(&context, 0..thetas.len(), thetas, &mut r)
-                .unwrap();
-            let mut jacobian = Mat::<f64>::zeros(m, shared.len());
-            let mut private_column = vec![0.0; m];
-            problem
-                .jacobian(
-                    &context,
-                    0..thetas.len(),
-                    thetas,
-                    jacobian.as_mut(),
-                    &mut private_column,
-                )
-                .unwrap();
-            (r, jacobian, private_column)
         }
 
         proptest! {
@@ -903,51 +912,7 @@ mod tests {
                 let mut shared = selection.extract(&truth);
                 shared.extend_from_slice(&[0.002, -0.001, 0.003, 0.4, -0.3, 0.2]);
                 let thetas: Vec<f64> = poses.iter().map(|p| p.theta + 0.01).collect();
-                let (_, jacobian, private_column) = linearised(&problem, &shared, &thetas);
-                let (m, n) = (4 * poses.len(), shared.len());
-                let residuals_at = |shared: &[f64], thetas: &[f64]| {
-                    let context = problem.context(shared).unwrap();
-                    let mut r = vec![0.0; m];
-                    problem.residuals(&context, 0..thetas.len(), thetas, &mut r).unwrap();
-                    r
-                };
-                let kinds = selection.kinds();
-                for c in 0..n {
-                    let angle = if c < selection.len() {
-                        kinds[c] == ParameterKind::Angle
-                    } else {
-                        c < selection.len() + 3
-                    };
-                    let step = if angle { 1e-6 } else { 1e-4 };
-                    let (mut plus, mut minus) = (shared.clone(), shared.clone());
-                    plus[c] += step;
-                    minus[c] -= step;
-                    let (rp, rm) = (residuals_at(&plus, &thetas), residuals_at(&minus, &thetas));
-                    let name = if c < selection.len() { selection.names()[c] } else { "frame" };
-                    for row in 0..m {
-                        let fd = (rp[row] - rm[row]) / (2.0 * step);
-                        let analytic = jacobian[(row, c)];
-                        prop_assert!(
-                            (fd - analytic).abs() <= 1e-6 * analytic.abs().max(1.0),
-                            "row {row}, column {c} ({name}): {analytic} vs {fd}"
-                        );
-                    }
-                }
-                for k in 0..poses.len() {
-                    let step = 1e-6;
-                    let (mut plus, mut minus) = (thetas.clone(), thetas.clone());
-                    plus[k] += step;
-                    minus[k] -= step;
-                    let (rp, rm) = (residuals_at(&shared, &plus), residuals_at(&shared, &minus));
-                    for i in 0..4 {
-                        let row = 4 * k + i;
-                        let fd = (rp[row] - rm[row]) / (2.0 * step);
-                        prop_assert!(
-                            (fd - private_column[row]).abs() <= 1e-6 * fd.abs().max(1.0),
-                            "theta {k}, chain {i}: {} vs {fd}", private_column[row]
-                        );
-                    }
-                }
+                check_jacobian(&problem, &selection, &shared, &thetas)?;
             }
         }
 
