@@ -11,7 +11,7 @@ use par4_model::{
 };
 use proptest::prelude::*;
 
-use crate::properties::{perturbed_geometry, pose_distance};
+use crate::properties::{pose_distance, tilted_case};
 
 fn fixture(file: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -95,35 +95,6 @@ fn the_row_that_jumped_is_assembled_on_its_branch() {
     assert!(max_joint_error(&model, &other, &q) < 1e-9);
 }
 
-/// A changed geometry (lengths by up to 4 mm, angles and tilts by up to 1 deg), a pose of its
-/// usable workspace in the pose box the simulations sample (up to the top of the workspace,
-/// where the plate turns most along the joint path), and its joints.
-fn changed_case() -> impl Strategy<Value = (Geometry, Pose, Joints)> {
-    (
-        perturbed_geometry(),
-        prop::array::uniform4(-1.0..1.0_f64),
-        -450.0..450.0_f64,
-        -500.0..400.0_f64,
-        -700.0..0.0_f64,
-        -45.0..45.0_f64,
-    )
-        .prop_filter_map(
-            "pose outside the workspace",
-            |(mut g, tilts, x, y, z, theta)| {
-                for (c, t) in g.chains.iter_mut().zip(tilts) {
-                    c.tilt = t.to_radians();
-                }
-                let pose = Pose::from_degrees(x, y, z, theta);
-                let model = g.kinematics();
-                if !model.in_workspace(&pose, &WorkspaceLimits::default()) {
-                    return None;
-                }
-                let q = model.ikm(&pose).ok()?;
-                Some((g, pose, q))
-            },
-        )
-}
-
 proptest! {
     #![proptest_config(ProptestConfig { cases: 1024, max_global_rejects: 1_000_000, ..ProptestConfig::default() })]
 
@@ -132,7 +103,7 @@ proptest! {
     /// `follow_geometry_change` carries the nominal's pose of the joints to; every failure is a
     /// typed error.
     #[test]
-    fn every_cold_fkm_answer_is_the_home_modes_pose((changed, _pose, q) in changed_case()) {
+    fn every_cold_fkm_answer_is_the_home_modes_pose((changed, _pose, q) in tilted_case(-450.0..450.0, -500.0..400.0, -700.0..0.0)) {
         let model = changed.kinematics();
         let home = changed.home_pose();
         let home_mode = model.assembly_mode(&home, &model.ikm(&home).unwrap());

@@ -3,40 +3,10 @@
 //! tilted motor axes, the pose reached is that geometry's own pose of the joints, the one on
 //! the branch the nominal's pose is on.
 
-use par4_model::{
-    FOLLOW_STEP_MM, Geometry, Joints, ModelError, Pose, WorkspaceLimits, follow_geometry_change,
-};
+use par4_model::{FOLLOW_STEP_MM, Geometry, ModelError, Pose, follow_geometry_change};
 use proptest::prelude::*;
 
-use crate::properties::{perturbed_geometry, pose_distance};
-
-/// A geometry with lengths moved by up to 4 mm, angles by up to 1 deg and motor axes tilted by
-/// up to 1 deg, and a pose of its workspace with its joints.
-fn changed_case() -> impl Strategy<Value = (Geometry, Pose, Joints)> {
-    (
-        perturbed_geometry(),
-        prop::array::uniform4(-1.0..1.0_f64),
-        -300.0..300.0_f64,
-        -330.0..230.0_f64,
-        -650.0..-200.0_f64,
-        -45.0..45.0_f64,
-    )
-        .prop_filter_map(
-            "pose outside the workspace",
-            |(mut g, tilts, x, y, z, theta)| {
-                for (c, t) in g.chains.iter_mut().zip(tilts) {
-                    c.tilt = t.to_radians();
-                }
-                let pose = Pose::from_degrees(x, y, z, theta);
-                let model = g.kinematics();
-                if !model.in_workspace(&pose, &WorkspaceLimits::default()) {
-                    return None;
-                }
-                let q = model.ikm(&pose).ok()?;
-                Some((g, pose, q))
-            },
-        )
-}
+use crate::properties::{pose_distance, tilted_case};
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 256, max_global_rejects: 100_000, ..ProptestConfig::default() })]
@@ -44,7 +14,7 @@ proptest! {
     /// The nominal's pose of the joints of a pose of the changed geometry, found by Newton from
     /// that pose, followed back through the change: the pose itself.
     #[test]
-    fn following_the_change_reaches_the_geometrys_own_pose((changed, pose, q) in changed_case()) {
+    fn following_the_change_reaches_the_geometrys_own_pose((changed, pose, q) in tilted_case(-300.0..300.0, -330.0..230.0, -650.0..-200.0)) {
         let nominal = Geometry::par4_nominal();
         let model = nominal.kinematics();
         let Ok((start, mode)) = model.fkm_with_mode(&q, &pose) else {

@@ -21,6 +21,39 @@ pub(crate) fn perturbed_geometry() -> impl Strategy<Value = Geometry> {
     })
 }
 
+/// A geometry with lengths moved by up to 4 mm, angles by up to 1 deg and motor axes tilted by
+/// up to 1 deg, and a pose of its workspace in the box `x` x `y` x `z` (mm; theta within
+/// +-45 deg) with its joints.
+pub(crate) fn tilted_case(
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    z: std::ops::Range<f64>,
+) -> impl Strategy<Value = (Geometry, Pose, Joints)> {
+    (
+        perturbed_geometry(),
+        prop::array::uniform4(-1.0..1.0_f64),
+        x,
+        y,
+        z,
+        -45.0..45.0_f64,
+    )
+        .prop_filter_map(
+            "pose outside the workspace",
+            |(mut g, tilts, x, y, z, theta)| {
+                for (c, t) in g.chains.iter_mut().zip(tilts) {
+                    c.tilt = t.to_radians();
+                }
+                let pose = Pose::from_degrees(x, y, z, theta);
+                let model = g.kinematics();
+                if !model.in_workspace(&pose, &WorkspaceLimits::default()) {
+                    return None;
+                }
+                let q = model.ikm(&pose).ok()?;
+                Some((g, pose, q))
+            },
+        )
+}
+
 /// A geometry and a pose inside its workspace (joints within +-45 deg, away from singularities).
 pub(crate) fn reachable_case() -> impl Strategy<Value = (Geometry, Pose, Joints)> {
     (
