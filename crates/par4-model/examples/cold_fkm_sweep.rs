@@ -15,7 +15,7 @@
 
 use std::time::Instant;
 
-use par4_model::{Geometry, Joints, Kinematics, Pose, WorkspaceLimits};
+use par4_model::{Geometry, Pose, WorkspaceLimits};
 
 /// A small deterministic generator, so the example needs no extra dependency.
 struct SplitMix(u64);
@@ -33,24 +33,9 @@ impl SplitMix {
     }
 }
 
-fn dense_continuation(model: &Kinematics, joints: &Joints, steps: usize) -> Option<Pose> {
-    let home = model.geometry().home_pose();
-    let start = model.ikm(&home).ok()?;
-    let mode = model.assembly_mode(&home, &start)?;
-    let mut pose = home;
-    for k in 1..=steps {
-        let t = k as f64 / steps as f64;
-        let q = Joints(std::array::from_fn(|i| {
-            start.0[i] + t * (joints.0[i] - start.0[i])
-        }));
-        let (next, next_mode) = model.fkm_with_mode(&q, &pose).ok()?;
-        if next_mode != mode {
-            return None;
-        }
-        pose = next;
-    }
-    Some(pose)
-}
+#[path = "../tests/support/dense_continuation.rs"]
+mod dense;
+use dense::dense_continuation;
 
 fn main() {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
