@@ -509,7 +509,7 @@ mod point_noise_tests {
     /// Poses around the workspace centre moved by the first four offsets (mm, mm, mm, deg),
     /// their joints under `geometry`, and measured points off the model's by the last three
     /// (mm), so that measured and model directions differ.
-    fn poses_joints_points(
+    pub(super) fn poses_joints_points(
         geometry: &Geometry,
         offsets: &[(f64, f64, f64, f64, f64, f64, f64)],
     ) -> (Vec<Pose>, Vec<Joints>, Vec<[f64; 3]>) {
@@ -645,9 +645,10 @@ mod point_noise_tests {
 /// The per-pair loops compiled with AVX2 give the bits of the portable build.
 #[cfg(test)]
 mod wide_vector_tests {
-    use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Pose};
+    use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry};
     use proptest::prelude::*;
 
+    use super::point_noise_tests::poses_joints_points;
     use super::{DistanceProblem, point_rows, point_rows_portable, write_rows_portable};
     use crate::solver::LeastSquaresProblem;
     use crate::{Campaign, ParameterSelection};
@@ -674,17 +675,7 @@ mod wide_vector_tests {
                 eprintln!("no AVX2 on this processor: the dispatched loops are the portable ones");
             }
             let geometry = Geometry::par4_nominal();
-            let model = geometry.kinematics();
-            let poses: Vec<Pose> = offsets
-                .iter()
-                .map(|o| Pose::from_degrees(o.0, -50.0 + o.1, -450.0 + o.2, o.3))
-                .collect();
-            let joints = poses.iter().map(|p| model.ikm(p).unwrap()).collect();
-            let points: Vec<[f64; 3]> = poses
-                .iter()
-                .zip(&offsets)
-                .map(|(p, o)| [p.x + o.4, p.y + o.5, p.z + o.6])
-                .collect();
+            let (poses, joints, points) = poses_joints_points(&geometry, &offsets);
             let campaign = Campaign::new(joints, points.clone()).unwrap();
             let count = offsets.len();
             let pairs: Vec<(usize, usize)> = if all {
