@@ -102,7 +102,7 @@ pub fn campaign(rng: &mut ChaCha8Rng, truth: Geometry, count: usize, sigma: f64)
 
 /// A tracker frame anywhere around the robot, turned by up to 3 rad about z and 0.3 rad about
 /// the other axes.
-fn random_frame(rng: &mut ChaCha8Rng) -> RigidTransform {
+pub fn random_frame(rng: &mut ChaCha8Rng) -> RigidTransform {
     RigidTransform::from_euler_zyx(
         rng.random_range(-3.0..3.0),
         rng.random_range(-0.3..0.3),
@@ -117,7 +117,7 @@ fn random_frame(rng: &mut ChaCha8Rng) -> RigidTransform {
 
 /// The tracker's reading of a robot-frame position: in its frame, with Gaussian noise `sigma`
 /// per coordinate (no draw when sigma is 0).
-fn measure(
+pub fn measure(
     rng: &mut ChaCha8Rng,
     frame: &RigidTransform,
     position: [f64; 3],

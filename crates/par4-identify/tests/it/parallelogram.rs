@@ -22,7 +22,6 @@ use par4_model::{
 use proptest::prelude::*;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// The noise of the tracker per coordinate: 0.015/sqrt(3) mm, as in the paper's simulation.
 const NOISE_MM: f64 = 0.015 / 1.732_050_807_568_877_2;
@@ -87,17 +86,7 @@ fn campaign_with_defects(
         max_parallel_condition: 30.0,
         min_serial_margin: 0.3,
     };
-    let frame = par4_identify::RigidTransform::from_euler_zyx(
-        rng.random_range(-3.0..3.0),
-        rng.random_range(-0.3..0.3),
-        rng.random_range(-0.3..0.3),
-        [
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-3000.0..3000.0),
-            rng.random_range(-500.0..500.0),
-        ],
-    );
-    let noise = Normal::new(0.0, sigma.max(f64::MIN_POSITIVE)).unwrap();
+    let frame = common::random_frame(rng);
     let (mut joints, mut points) = (Vec::new(), Vec::new());
     while joints.len() < count {
         let commanded = Pose::from_degrees(
@@ -116,14 +105,13 @@ fn campaign_with_defects(
         if !real.perfect().in_workspace(&plate.pose, &limits) {
             continue;
         }
-        let mut p = frame.apply(real.reflector_point(&plate));
-        if sigma > 0.0 {
-            for c in &mut p {
-                *c += noise.sample(rng);
-            }
-        }
         joints.push(q);
-        points.push(p);
+        points.push(common::measure(
+            rng,
+            &frame,
+            real.reflector_point(&plate),
+            sigma,
+        ));
     }
     (joints, points)
 }
