@@ -55,6 +55,16 @@ pub fn identify_distances(
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
+    super::on_worker(|| identify_distances_in_pool(nominal, campaign, pairs, options))
+}
+
+/// [`identify_distances`], on the thread it is called from.
+fn identify_distances_in_pool(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<Identification, IdentifyError> {
     campaign.check_pairs(pairs, options.selection.len())?;
     options.selection.check_geometry(nominal)?;
     let nominal_poses = fkm_each(nominal, campaign.joints());

@@ -83,6 +83,15 @@ pub fn identify_inverse(
     campaign: &Campaign,
     options: &IdentifyOptions,
 ) -> Result<InverseIdentification, IdentifyError> {
+    super::on_worker(|| identify_inverse_in_pool(nominal, campaign, options))
+}
+
+/// [`identify_inverse`], on the thread it is called from.
+fn identify_inverse_in_pool(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    options: &IdentifyOptions,
+) -> Result<InverseIdentification, IdentifyError> {
     let nominal_poses = fkm_each(nominal, campaign.joints());
     let fit = fit_inverse(
         nominal,
@@ -117,6 +126,16 @@ pub fn identify_inverse(
 /// ([`identify_inverse`]), with distance statistics over `pairs` for comparison with the
 /// distance formulation.
 pub fn identify_ikm(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<IkmIdentification, IdentifyError> {
+    super::on_worker(|| identify_ikm_in_pool(nominal, campaign, pairs, options))
+}
+
+/// [`identify_ikm`], on the thread it is called from.
+fn identify_ikm_in_pool(
     nominal: &Geometry,
     campaign: &Campaign,
     pairs: &[(usize, usize)],

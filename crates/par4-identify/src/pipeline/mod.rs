@@ -65,6 +65,16 @@ pub fn identify(
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<Identified, IdentifyError> {
+    on_worker(|| identify_in_pool(nominal, campaign, pairs, options))
+}
+
+/// [`identify`], on the thread it is called from.
+fn identify_in_pool(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<Identified, IdentifyError> {
     let first = identify_formulation(nominal, campaign, pairs, options)?;
     outliers::test_shots(nominal, campaign, pairs, options, first)
 }
@@ -127,4 +137,26 @@ fn model_distances(poses: &[Pose], pairs: &[(usize, usize)]) -> Vec<f64> {
         .iter()
         .map(|&(a, b)| crate::campaign::point_distance(poses[a].position(), poses[b].position()))
         .collect()
+}
+
+/// Runs `op` on a worker thread of rayon's global pool, or directly when the caller is one.
+///
+/// An identification opens tens of parallel regions: the FKM of every row, each
+/// linearisation, each trial geometry of the mode tracker. Opened from a thread outside the
+/// pool, every region is a job injected into the pool while the caller sleeps on a latch
+/// until it ends, two context switches a region; from a worker the regions are plain joins.
+/// The public entry points run their whole work here (`docs/performance.md`, "Identifying on
+/// a worker of the pool").
+pub(crate) fn on_worker<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| op())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn work_handed_to_the_pool_runs_on_one_of_its_workers() {
+        // The test harness's threads are not rayon workers.
+        assert_eq!(rayon::current_thread_index(), None);
+        assert!(super::on_worker(|| rayon::current_thread_index()).is_some());
+    }
 }

@@ -295,6 +295,18 @@ pub fn cross_validate(
     options: &IdentifyOptions,
     folds: usize,
 ) -> CrossValidation {
+    super::on_worker(|| cross_validate_in_pool(start, start_poses, campaign, pairs, options, folds))
+}
+
+/// [`cross_validate`], on the thread it is called from.
+fn cross_validate_in_pool(
+    start: &Geometry,
+    start_poses: &[Pose],
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    folds: usize,
+) -> CrossValidation {
     let folds = folds.max(2);
     let fold_options = IdentifyOptions {
         start: Start::Nominal,
@@ -420,6 +432,20 @@ pub fn f_test(smaller: &CandidateEvaluation, larger: &CandidateEvaluation) -> Op
 /// Fits the paper's model (`options.selection`) and the extended model
 /// (`selection.extended`), and chooses between them as the module documentation says.
 pub fn select_model(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+    selection: &ModelSelectionOptions,
+    validation: Option<&Campaign>,
+) -> Result<ModelSelection, IdentifyError> {
+    super::on_worker(|| {
+        select_model_in_pool(nominal, campaign, pairs, options, selection, validation)
+    })
+}
+
+/// [`select_model`], on the thread it is called from.
+fn select_model_in_pool(
     nominal: &Geometry,
     campaign: &Campaign,
     pairs: &[(usize, usize)],

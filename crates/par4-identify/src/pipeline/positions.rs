@@ -23,6 +23,16 @@ pub fn identify_positions(
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<PositionIdentification, IdentifyError> {
+    super::on_worker(|| identify_positions_in_pool(nominal, campaign, pairs, options))
+}
+
+/// [`identify_positions`], on the thread it is called from.
+fn identify_positions_in_pool(
+    nominal: &Geometry,
+    campaign: &Campaign,
+    pairs: &[(usize, usize)],
+    options: &IdentifyOptions,
+) -> Result<PositionIdentification, IdentifyError> {
     let selection = &options.selection;
     let n = selection.len() + 6;
     campaign.check_pairs(pairs, 0)?;
