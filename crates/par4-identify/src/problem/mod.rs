@@ -55,13 +55,18 @@ pub fn cold_poses(geometry: &Geometry, campaign: &Campaign) -> Result<Vec<Pose>,
         .collect()
 }
 
-/// The cold FKM of each joint reading under `geometry`, in parallel (a cold FKM is a
-/// continuation of about a microsecond).
+/// Rows per parallel task of a cold FKM over a campaign. A cold FKM is a continuation of a
+/// few microseconds (about 19,000 instructions on campaign_a's rows), so 16 outweigh their
+/// scheduling; rayon only splits a range whose halves keep this minimum, so a campaign of 120
+/// rows runs in four tasks (with 64, in one).
+const COLD_FKM_ROWS_PER_TASK: usize = 16;
+
+/// The cold FKM of each joint reading under `geometry`, in parallel.
 pub(crate) fn fkm_each(geometry: &Geometry, joints: &[Joints]) -> Vec<Result<Pose, ModelError>> {
     let model = geometry.kinematics();
     joints
         .par_iter()
-        .with_min_len(64)
+        .with_min_len(COLD_FKM_ROWS_PER_TASK)
         .map(|q| model.fkm_cold(q))
         .collect()
 }
