@@ -214,21 +214,23 @@ pub(crate) fn analyse_information(
 
 /// [`analyse_solution`] for residuals driven by the noise of the measured points (`noise`):
 /// the covariance is the sandwich of `uncertainty.rs`, with the point noise estimated from
-/// the residuals.
+/// the residuals by `noise`. The spectrum and the noise estimate are computed side by side,
+/// then the identifiability and the uncertainty: the analysis is sequential work at the end
+/// of every identification.
 pub(crate) fn analyse_solution_propagated(
     jacobian: MatRef<'_, f64>,
     residuals: &[f64],
-    noise: &PointNoise,
+    noise: impl FnOnce() -> PointNoise + Send,
     columns: &[ColumnInfo],
     geometry: &Geometry,
     rcond: f64,
 ) -> (Identifiability, Uncertainty) {
     let (m, n) = (jacobian.nrows(), jacobian.ncols());
-    let svd = scaled_svd(jacobian);
+    let (svd, noise) = rayon::join(|| scaled_svd(jacobian), noise);
     let rss: f64 = residuals.iter().map(|r| r * r).sum();
-    (
-        identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
-        uncertainty_sandwich(svd.as_ref(), n, rss, m.saturating_sub(n), noise, rcond),
+    rayon::join(
+        || identifiability_from(svd.as_ref(), n, columns, geometry, rcond),
+        || uncertainty_sandwich(svd.as_ref(), n, rss, m.saturating_sub(n), &noise, rcond),
     )
 }
 

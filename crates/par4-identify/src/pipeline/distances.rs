@@ -276,27 +276,38 @@ impl<'a> Engine<'a> {
                 if !evaluated {
                     return Err(self.failure(Stage::Solution, "the identified geometry", campaign));
                 }
-                let noise = problem.point_noise_from_jacobian(workspace.jacobian());
-                let mut jacobian = workspace.jacobian_mut();
                 // After a robust fit the analysis sees the solver's corrected linearisation:
-                // rows and residuals weighted by the IRLS weights rho'(s) at the solution.
-                let mut weighted_residuals = residuals.clone();
-                if !options.solver.loss.is_squared() {
+                // rows and residuals weighted by the IRLS weights rho'(s) at the solution,
+                // while the noise is estimated from the uncorrected one, so first.
+                let (identifiability, uncertainty) = if options.solver.loss.is_squared() {
+                    let (problem, jacobian) = (&*problem, workspace.jacobian());
+                    analyse_solution_propagated(
+                        jacobian,
+                        &residuals,
+                        || problem.point_noise_from_jacobian(jacobian),
+                        &selection.columns(),
+                        &geometry,
+                        rcond,
+                    )
+                } else {
+                    let noise = problem.point_noise_from_jacobian(workspace.jacobian());
+                    let mut jacobian = workspace.jacobian_mut();
+                    let mut weighted_residuals = residuals.clone();
                     correct_linearisation(
                         &options.solver.loss,
                         1,
                         &mut weighted_residuals,
                         jacobian.as_mut(),
                     );
-                }
-                let (identifiability, uncertainty) = analyse_solution_propagated(
-                    jacobian.as_ref(),
-                    &weighted_residuals,
-                    &noise,
-                    &selection.columns(),
-                    &geometry,
-                    rcond,
-                );
+                    analyse_solution_propagated(
+                        jacobian.as_ref(),
+                        &weighted_residuals,
+                        move || noise,
+                        &selection.columns(),
+                        &geometry,
+                        rcond,
+                    )
+                };
                 let solution = Solution {
                     geometry,
                     model_distances: add(&residuals, problem.measured()),

@@ -636,10 +636,12 @@ fn discrepancies(problem: &InverseProblem<'_>, x: &[f64], thetas: &[f64]) -> Vec
     let Some(context) = problem.context_at(x) else {
         return vec![f64::INFINITY; problem.points()];
     };
+    // Rayon splits a range only while its halves keep the minimum: with 32, a campaign of
+    // 120 points runs in two tasks.
     thetas
         .par_iter()
         .enumerate()
-        .with_min_len(64)
+        .with_min_len(32)
         .map(|(k, &theta)| problem.position_discrepancy(&context, theta, k))
         .collect()
 }
