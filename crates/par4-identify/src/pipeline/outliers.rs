@@ -297,13 +297,11 @@ impl<'a> Leverage<'a> {
                 }
             });
         let mut weighted = vec![0.0; rows * 3 * n];
-        faer::linalg::matmul::matmul(
-            MatMut::from_row_major_slice_mut(&mut weighted, rows * 3, n),
-            Accum::Replace,
-            MatRef::from_row_major_slice(&unabsorbed, rows * 3, n),
+        product_in_row_tasks(
+            &mut weighted,
+            &unabsorbed,
             MatRef::from_row_major_slice(&self.covariance, n, n),
-            1.0,
-            Par::Seq,
+            3 * ROWS_PER_TASK,
         );
         let mut in_registration = vec![false; rows];
         for &k in inliers {
@@ -470,17 +468,11 @@ impl Deletion<'_, '_> {
         }
         // Row d: the whitened motions of every shot in the fit at deleted geometry d.
         let mut motion_by_deletion = vec![0.0; deletions.len() * fit.len() * 3];
-        faer::linalg::matmul::matmul(
-            MatMut::from_row_major_slice_mut(
-                &mut motion_by_deletion,
-                deletions.len(),
-                fit.len() * 3,
-            ),
-            Accum::Replace,
-            MatRef::from_row_major_slice(&steps, deletions.len(), n),
+        product_in_row_tasks(
+            &mut motion_by_deletion,
+            &steps,
             MatRef::from_row_major_slice(&whitened_motion, fit.len() * 3, n).transpose(),
-            1.0,
-            Par::Seq,
+            ROWS_PER_TASK,
         );
         // The noise again at each deleted geometry, from the offsets there of the shots
         // outside the deleted distances.
@@ -634,6 +626,32 @@ impl DeletedFit {
     fn shots(&self) -> &[usize] {
         &self.shots[..2 * self.count]
     }
+}
+
+/// `out = lhs rhs`, `out` and `lhs` row-major (`rhs.ncols()` and `rhs.nrows()` columns), in
+/// parallel tasks of `rows_per_task` rows of `out`. Each task is a sequential product of its
+/// rows, so the entries do not depend on the number of threads. The stacked products of the
+/// test are its largest sequential work otherwise (60 x 22 times 22 x 360 per evaluation with
+/// campaign_a's consecutive pairs).
+fn product_in_row_tasks(out: &mut [f64], lhs: &[f64], rhs: MatRef<'_, f64>, rows_per_task: usize) {
+    let (inner, columns) = (rhs.nrows(), rhs.ncols());
+    if inner == 0 || columns == 0 {
+        out.fill(0.0);
+        return;
+    }
+    out.par_chunks_mut(rows_per_task.max(1) * columns)
+        .zip(lhs.par_chunks(rows_per_task.max(1) * inner))
+        .for_each(|(out, lhs)| {
+            let rows = out.len() / columns;
+            faer::linalg::matmul::matmul(
+                MatMut::from_row_major_slice_mut(out, rows, columns),
+                Accum::Replace,
+                MatRef::from_row_major_slice(lhs, rows, inner),
+                rhs,
+                1.0,
+                Par::Seq,
+            );
+        });
 }
 
 /// The sum of the products of `a` and `b`, in order.
