@@ -2,7 +2,10 @@
 //! instruction counts and timings of exactly what the `identify` benchmarks run:
 //!
 //!     cargo build --release -p par4-identify --example campaign_a
-//!     target/release/examples/campaign_a [two-stage|nominal] [consecutive|all] [REPETITIONS]
+//!     target/release/examples/campaign_a [two-stage|nominal] [consecutive|all] [REPETITIONS] [TOLERANCE]
+//!
+//! TOLERANCE, when given, is the solver's ftol and xtol (default 1e-12): how far below the
+//! defaults the optimum still moves.
 //!
 //! Under `valgrind --tool=callgrind --toggle-collect='*identify_distances*'` with
 //! `RAYON_NUM_THREADS=1`, the count divided by the repetitions is the instructions of one
@@ -31,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         other => return Err(format!("unknown pairs {other:?} (consecutive or all)").into()),
     };
     let repetitions: usize = args.get(2).map_or(Ok(1), |s| s.parse())?;
+    let tolerance: Option<f64> = args.get(3).map(|s| s.parse()).transpose()?;
 
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
     let nominal = Geometry::load(fixtures.join("par4_nominal.toml"))?;
@@ -41,10 +45,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
     let campaign = Campaign::from_measurements(&data)?;
     let pairs = selection.pairs(data.len())?;
-    let options = IdentifyOptions {
+    let mut options = IdentifyOptions {
         start,
         ..IdentifyOptions::default()
     };
+    if let Some(tolerance) = tolerance {
+        options.solver.ftol = tolerance;
+        options.solver.xtol = tolerance;
+    }
 
     let mut seconds = Vec::with_capacity(repetitions);
     let mut last = None;
@@ -79,6 +87,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         result.report.iterations,
         result.report.residual_evaluations
     );
+    // The sum of squares at the result and at the reference optimum, both evaluated the same
+    // way: the FKM of every row under each geometry, from the result's poses.
+    let distance = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let sum_of_squares = |geometry: &Geometry| -> Option<f64> {
+        let model = geometry.kinematics();
+        let poses: Option<Vec<_>> = campaign
+            .joints()
+            .iter()
+            .zip(&result.poses)
+            .map(|(q, pose)| model.fkm(q, pose).ok())
+            .collect();
+        let poses = poses?;
+        Some(
+            pairs
+                .iter()
+                .map(|&(a, b)| {
+                    let model = distance(poses[a].position(), poses[b].position());
+                    let measured = distance(campaign.points()[a], campaign.points()[b]);
+                    (model - measured).powi(2)
+                })
+                .sum(),
+        )
+    };
+    if let (Some(at_result), Some(at_reference)) =
+        (sum_of_squares(&result.geometry), sum_of_squares(&optimum))
+    {
+        println!(
+            "sum of squares: {at_result:.15e} at the result, {at_reference:.15e} at {optimum_file} (relative difference {:.1e})",
+            (at_result - at_reference) / at_reference
+        );
+    }
     println!(
         "time per identification over {} repetitions: median {:.4} ms (min {:.4} ms)",
         seconds.len(),
