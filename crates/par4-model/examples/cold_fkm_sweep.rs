@@ -1,6 +1,7 @@
 //! The cold FKM against a densely stepped continuation, on random geometries: how many of its
-//! answers are another pose than the convention's (none may be), how many rows it refuses, and
-//! its mean time per call (wall clock: label it as such when the machine is loaded).
+//! answers are another pose than the convention's (none may be), how many rows it refuses, the
+//! largest closure error of its answers, and its mean time per call (wall clock: label it as
+//! such when the machine is loaded).
 //!
 //! `cargo run --release -p par4-model --example cold_fkm_sweep -- GEOMETRIES ROWS SEED [cost]`
 //!
@@ -54,6 +55,7 @@ fn main() {
     let mut rng = SplitMix(seed);
     let (mut total, mut wrong, mut refused, mut dense_failed) = (0, 0, 0, 0);
     let mut cold_seconds = 0.0;
+    let mut worst_closure_mm = 0.0_f64;
     for _ in 0..geometries {
         let mut k = Geometry::par4_nominal().to_vector();
         for (i, v) in k.iter_mut().enumerate() {
@@ -93,6 +95,10 @@ fn main() {
                 refused += 1;
                 continue;
             };
+            worst_closure_mm = model
+                .closure_errors_mm(&cold, &q)
+                .iter()
+                .fold(worst_closure_mm, |m, e| m.max(e.abs()));
             match dense_continuation(&model, &q, 3_000) {
                 None => dense_failed += 1,
                 Some(dense) => {
@@ -110,7 +116,7 @@ fn main() {
         }
     }
     println!(
-        "{total} rows on {geometries} geometries: {wrong} cold FKM answers off the dense continuation's pose, {refused} refused with an error, {dense_failed} answers the dense continuation could not check; cold FKM {:.2} us per call (wall clock)",
+        "{total} rows on {geometries} geometries: {wrong} cold FKM answers off the dense continuation's pose, {refused} refused with an error, {dense_failed} answers the dense continuation could not check; largest closure error of an answer {worst_closure_mm:.2e} mm; cold FKM {:.2} us per call (wall clock)",
         1e6 * cold_seconds / total as f64
     );
 }

@@ -122,35 +122,41 @@ impl ChainConstants {
     ) -> ChainState {
         let a = self.arm_tip::<TILTED>(sin_phi, cos_phi);
         let (ca, sa) = (self.cos_alpha, self.sin_alpha);
-        let (arm_direction, tip_velocity) = if TILTED {
+        let arm_direction = if TILTED {
             let w = self.w;
-            (
-                [
-                    cos_phi * ca - sin_phi * w[0],
-                    cos_phi * sa - sin_phi * w[1],
-                    -sin_phi * w[2],
-                ],
-                [
-                    -self.arm * (sin_phi * ca + cos_phi * w[0]),
-                    -self.arm * (sin_phi * sa + cos_phi * w[1]),
-                    -self.arm * cos_phi * w[2],
-                ],
-            )
+            [
+                cos_phi * ca - sin_phi * w[0],
+                cos_phi * sa - sin_phi * w[1],
+                -sin_phi * w[2],
+            ]
         } else {
-            (
-                [cos_phi * ca, cos_phi * sa, -sin_phi],
-                [
-                    -self.arm * sin_phi * ca,
-                    -self.arm * sin_phi * sa,
-                    -self.arm * cos_phi,
-                ],
-            )
+            [cos_phi * ca, cos_phi * sa, -sin_phi]
         };
         ChainState {
             e: [a[0] - b[0], a[1] - b[1], a[2] - b[2]],
             arm_direction,
-            tip_velocity,
+            tip_velocity: self.tip_velocity::<TILTED>(sin_phi, cos_phi),
             cos_phi,
+        }
+    }
+
+    /// dA_i/dphi_i = -l (sin(phi) u_i + cos(phi) w_i), the arm tip velocity per radian.
+    #[inline(always)]
+    pub(crate) fn tip_velocity<const TILTED: bool>(&self, sin_phi: f64, cos_phi: f64) -> [f64; 3] {
+        let (ca, sa) = (self.cos_alpha, self.sin_alpha);
+        if TILTED {
+            let w = self.w;
+            [
+                -self.arm * (sin_phi * ca + cos_phi * w[0]),
+                -self.arm * (sin_phi * sa + cos_phi * w[1]),
+                -self.arm * cos_phi * w[2],
+            ]
+        } else {
+            [
+                -self.arm * sin_phi * ca,
+                -self.arm * sin_phi * sa,
+                -self.arm * cos_phi,
+            ]
         }
     }
 
@@ -482,6 +488,22 @@ impl IkmDerivatives {
 /// and to end 24.6 mm from the pose of its assembly mode (`fixtures/cold_fkm/`).
 pub const COLD_CORRECTION_RATIO: f64 = 0.25;
 
+/// How near the path of joints the cold FKM's continuation keeps its points inside the path
+/// (mm): the error its Newton corrector leaves there, as estimated from the quadratic
+/// convergence. The next step predicts from the point and its corrector removes the error, so
+/// the point only has to be near the path, and the correction each step measures only has to
+/// be exact to a small part of itself: the estimate can be a few times short, but the points
+/// stay within 2e-3 mm of the path and 2e-4 of the correction (unit test
+/// `points_near_the_path_are_close_to_it_for_the_correction_they_measure`), against a
+/// correction allowed to be a quarter of the motion.
+const COLD_PATH_TOLERANCE_MM: f64 = 1e-4;
+
+/// The step below which the Newton of the cold FKM's last continuation step has converged on
+/// its answer (mm). Convergence being quadratic, the error left after a step of 1e-6 mm is of
+/// the order of 1e-15 mm, at the rounding of the coordinates: the answer's closure error is
+/// that of an answer polished by the warm FKM.
+const COLD_LAST_STEP_MM: f64 = 1e-6;
+
 /// How closely the IKM of a cold FKM answer must give back the joints (rad). The final Newton
 /// solve leaves a closure error below 1e-10 mm, a joint error of about 1e-12 rad.
 pub const COLD_JOINT_TOLERANCE_RAD: f64 = 1e-9;
@@ -520,14 +542,55 @@ pub struct Kinematics {
     cold_start: Option<ColdStart>,
 }
 
-/// Where the continuation of the cold FKM starts: a home pose, its joints, and df/dx, df/dq and
-/// det(df/dx) there.
+/// Where the continuation of the cold FKM starts: a home pose, its joints, and the
+/// linearisation of the closure there.
 #[derive(Debug, Clone, Copy)]
 struct ColdStart {
     home: Pose,
     joints: Joints,
-    tangent: ([[f64; 4]; 4], [f64; 4]),
+    linearisation: Linearisation,
+}
+
+/// The linearisation of the closure at a point: (df/dx)^-1, det(df/dx) and the diagonal of
+/// df/dq, all the continuation of the cold FKM needs to predict its next step and to watch the
+/// sign of the determinant. Newton returns the one at its last iterate, whose distance to the
+/// answer is the last step: below 1e-6 mm at the end of the path, a fraction of a millimetre
+/// inside it, where it only sets the direction of the next prediction (an error of a
+/// thousandth of its motion, against corrections of a tenth of it).
+#[derive(Debug, Clone, Copy)]
+struct Linearisation {
+    inverse: [[f64; 4]; 4],
     det: f64,
+    d_joints: [f64; 4],
+}
+
+impl Linearisation {
+    /// The Euler prediction of the motion for a joint change `dq`:
+    /// dx = -(df/dx)^-1 (df/dq dq), df/dq being diagonal.
+    #[inline(always)]
+    fn motion(&self, dq: [f64; 4]) -> [f64; 4] {
+        multiply4(
+            &self.inverse,
+            std::array::from_fn(|i| -self.d_joints[i] * dq[i]),
+        )
+    }
+}
+
+/// How Newton decides it has converged, beyond a step below the tolerance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NewtonStop {
+    /// The FKM's answer ([`FkmOptions`]): once a step is below 1e-3 mm, the error left after
+    /// it, estimated from the quadratic convergence, is below 0.01 of the tolerance.
+    Answer,
+    /// A point of the cold FKM's continuation path: the estimated error left is below the
+    /// tolerance, once the steps shrink at least tenfold.
+    NearPath,
+    /// Only a step below the tolerance, no estimate: the cold FKM's answer, which Newton
+    /// reaches from the continuation's last prediction, millimetres away. From there the
+    /// estimate of [`Self::Answer`] can be fooled: a first step of millimetres followed by one
+    /// below 1e-3 mm makes the measured constant of the quadratic convergence too small, and
+    /// answers were seen to stop with closure errors up to 1.3e-9 mm.
+    StepBelowTolerance,
 }
 
 impl Geometry {
@@ -954,7 +1017,7 @@ impl Kinematics {
     ) -> Result<(Pose, AssemblyMode), ModelError> {
         self.newton(joints, guess, &FkmOptions::default())
             .map(|(pose, _, det)| {
-                // `solve4` accepted the last matrix, so `det` is finite and nonzero.
+                // `inverse4` accepted the last matrix, so `det` is finite and nonzero.
                 let mode = if det > 0.0 {
                     AssemblyMode::Positive
                 } else {
@@ -998,14 +1061,51 @@ impl Kinematics {
         guess: &Pose,
         options: &FkmOptions,
     ) -> Result<(Pose, usize, f64), ModelError> {
+        self.newton_core::<false>(joints, guess, options, NewtonStop::Answer)
+            .map(|(pose, iterations, linearisation)| (pose, iterations, linearisation.det))
+    }
+
+    /// Newton as a corrector of the cold FKM's continuation: also returns the linearisation at
+    /// its last iterate, from which the continuation predicts its next step.
+    fn newton_corrector(
+        &self,
+        joints: &Joints,
+        guess: &Pose,
+        options: &FkmOptions,
+        stop: NewtonStop,
+    ) -> Result<(Pose, Linearisation), ModelError> {
+        self.newton_core::<true>(joints, guess, options, stop)
+            .map(|(pose, _, linearisation)| (pose, linearisation))
+    }
+
+    /// Newton on the closure equations, stopping by `stop`. With `CORRECTOR` (the cold FKM's
+    /// corrector) the linearisation at the last iterate is complete, and df/dx is inverted
+    /// without the products with its two structural zeros; without it (the warm FKM) only the
+    /// determinant of the linearisation is, computed as the warm FKM always did.
+    #[inline(always)]
+    fn newton_core<const CORRECTOR: bool>(
+        &self,
+        joints: &Joints,
+        guess: &Pose,
+        options: &FkmOptions,
+        stop: NewtonStop,
+    ) -> Result<(Pose, usize, Linearisation), ModelError> {
         let h = self.geometry.h;
-        // The arm tips do not move while the plate is searched for: compute them once.
+        // The arm tips do not move while the plate is searched for: compute them once, and
+        // their velocities when df/dq is wanted.
+        let mut tip_velocities = [[0.0; 3]; 4];
         let tips: [[f64; 3]; 4] = std::array::from_fn(|i| {
             let c = &self.chains[i];
             let (s, co) = sin_cos(joints.0[i] + c.q_offset);
             if self.tilted {
+                if CORRECTOR {
+                    tip_velocities[i] = c.tip_velocity::<true>(s, co);
+                }
                 c.arm_tip::<true>(s, co)
             } else {
+                if CORRECTOR {
+                    tip_velocities[i] = c.tip_velocity::<false>(s, co);
+                }
                 c.arm_tip::<false>(s, co)
             }
         });
@@ -1014,7 +1114,6 @@ impl Kinematics {
         let mut x = [guess.x, guess.y, guess.z, guess.theta];
         let mut residual = f64::INFINITY;
         let mut previous_move = f64::INFINITY;
-        let mut det: f64;
         for iteration in 1..=options.max_iterations {
             let (sin_t, cos_t) = sin_cos(x[3]);
             let far = [x[0] - h * sin_t, x[1] + h * cos_t, x[2]];
@@ -1045,11 +1144,14 @@ impl Kinematics {
                     residual,
                 });
             }
-            let step = match solve4(jac, rhs) {
-                Ok((step, d)) => {
-                    det = d;
-                    step
-                }
+            // The inverse is kept for the linearisation.
+            let inverted = if CORRECTOR {
+                inverse4_theta_free_top(&jac)
+            } else {
+                inverse4(&jac)
+            };
+            let (inverse, det) = match inverted {
+                Ok(inverse) => inverse,
                 Err(pivot) => {
                     return Err(ModelError::SingularJacobian {
                         iterations: iteration,
@@ -1058,6 +1160,7 @@ impl Kinematics {
                     });
                 }
             };
+            let step = multiply4(&inverse, rhs);
             for k in 0..4 {
                 x[k] += step[k];
             }
@@ -1068,10 +1171,41 @@ impl Kinematics {
             // c * moved^2, with c = moved / previous^2 measured on the last two steps. Stopping on
             // that estimate saves the final confirming iteration.
             let remaining_error = moved * moved * (moved / (previous_move * previous_move));
-            if moved <= options.tolerance
-                || (moved < 1e-3 && remaining_error <= 0.01 * options.tolerance)
-            {
-                return Ok((Pose::from_array(x), iteration, det));
+            let converged = moved <= options.tolerance
+                || match stop {
+                    NewtonStop::Answer => {
+                        moved < 1e-3 && remaining_error <= 0.01 * options.tolerance
+                    }
+                    // The estimate is trusted once the steps shrink by a factor of ten or more
+                    // (on the first step there is no estimate).
+                    NewtonStop::NearPath => {
+                        iteration > 1
+                            && moved <= 0.1 * previous_move
+                            && remaining_error <= options.tolerance
+                    }
+                    NewtonStop::StepBelowTolerance => false,
+                };
+            if converged {
+                // df_i/dq_i = 2 e . dA_i/dphi_i, e being -1/2 of the first three entries of row i
+                // of df/dx.
+                let d_joints = if CORRECTOR {
+                    std::array::from_fn(|i| {
+                        -(jac[i][0] * tip_velocities[i][0]
+                            + jac[i][1] * tip_velocities[i][1]
+                            + jac[i][2] * tip_velocities[i][2])
+                    })
+                } else {
+                    [0.0; 4]
+                };
+                return Ok((
+                    Pose::from_array(x),
+                    iteration,
+                    Linearisation {
+                        inverse,
+                        det,
+                        d_joints,
+                    },
+                ));
             }
             previous_move = moved;
             if !moved.is_finite() || moved > 1e6 {
@@ -1115,15 +1249,15 @@ impl Kinematics {
         }
     }
 
-    /// The joints and the tangent at `home`: what every continuation from there starts with.
+    /// The joints and the linearisation at `home`: what every continuation from there starts
+    /// with.
     fn cold_start_at(&self, home: &Pose) -> Result<ColdStart, ModelError> {
         let joints = self.ikm(home)?;
-        let (tangent, det) = self.tangent(home, &joints)?;
+        let linearisation = self.linearisation_at(home, &joints)?;
         Ok(ColdStart {
             home: *home,
             joints,
-            tangent,
-            det,
+            linearisation,
         })
     }
 
@@ -1153,10 +1287,10 @@ impl Kinematics {
         pose: &Pose,
         det: f64,
     ) -> Result<(), ColdFkmCheck> {
-        if det.signum() != start.det.signum() {
+        if det.signum() != start.linearisation.det.signum() {
             return Err(ColdFkmCheck::AssemblyModeChanged {
                 det,
-                home_det: start.det,
+                home_det: start.linearisation.det,
             });
         }
         let max_error_rad = self.ikm(pose).map_or(f64::INFINITY, |back| {
@@ -1185,8 +1319,14 @@ impl Kinematics {
         ratio: f64,
     ) -> Result<(Pose, f64), ModelError> {
         let start_joints = start.joints;
-        let corrector = FkmOptions {
-            tolerance: 1e-7,
+        // The steps inside the path need only a point near it, which the next step predicts
+        // from; the step that ends the path is the answer.
+        let on_path = FkmOptions {
+            tolerance: COLD_PATH_TOLERANCE_MM,
+            max_iterations: 8,
+        };
+        let at_end = FkmOptions {
+            tolerance: COLD_LAST_STEP_MM,
             max_iterations: 8,
         };
         let h = self.geometry.h;
@@ -1194,48 +1334,50 @@ impl Kinematics {
             |v: [f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + h * h * v[3] * v[3]).sqrt();
         let mut pose = start.home;
         let mut q = start_joints;
-        let (mut tangent_base, mut det) = (start.tangent, start.det);
+        let mut linearisation = start.linearisation;
         let mut fraction = 0.0_f64;
         let mut step = 0.5_f64;
         let target = joints.0;
         while fraction < 1.0 {
             let next = (fraction + step).min(1.0);
-            let q_next = Joints(std::array::from_fn(|i| {
-                start_joints.0[i] + next * (target[i] - start_joints.0[i])
-            }));
-            // Euler predictor: dx = -(df/dx)^-1 (df/dq . dq), df/dq being diagonal.
+            let (q_next, options, stop) = if next == 1.0 {
+                (*joints, at_end, NewtonStop::StepBelowTolerance)
+            } else {
+                let q_next = Joints(std::array::from_fn(|i| {
+                    start_joints.0[i] + next * (target[i] - start_joints.0[i])
+                }));
+                (q_next, on_path, NewtonStop::NearPath)
+            };
             let attempt = (|| {
-                let rhs: [f64; 4] =
-                    std::array::from_fn(|i| -tangent_base.1[i] * (q_next.0[i] - q.0[i]));
-                let (motion, _) =
-                    solve4(tangent_base.0, rhs).map_err(|pivot| ModelError::SingularJacobian {
-                        iterations: 0,
-                        residual: 0.0,
-                        pivot,
-                    })?;
+                let motion = linearisation.motion(std::array::from_fn(|i| q_next.0[i] - q.0[i]));
                 let predicted =
                     Pose::from_array(std::array::from_fn(|i| pose.to_array()[i] + motion[i]));
-                let (corrected, _, corrected_det) = self.newton(&q_next, &predicted, &corrector)?;
+                let (corrected, corrected_linearisation) =
+                    self.newton_corrector(&q_next, &predicted, &options, stop)?;
                 let correction = norm(std::array::from_fn(|i| {
                     corrected.to_array()[i] - predicted.to_array()[i]
                 }));
                 let predicted_motion = norm(motion);
                 if correction > ratio * predicted_motion + 1e-6
-                    || corrected_det.signum() != det.signum()
+                    || corrected_linearisation.det.signum() != linearisation.det.signum()
                 {
                     return Err(ModelError::NotConverged {
                         iterations: 0,
                         residual: correction,
                     });
                 }
-                Ok((corrected, correction / predicted_motion.max(1e-300)))
+                Ok((
+                    corrected,
+                    corrected_linearisation,
+                    correction / predicted_motion.max(1e-300),
+                ))
             })();
             match attempt {
-                Ok((corrected, observed_ratio)) => {
+                Ok((corrected, corrected_linearisation, observed_ratio)) => {
                     pose = corrected;
                     q = q_next;
                     fraction = next;
-                    (tangent_base, det) = self.tangent(&pose, &q)?;
+                    linearisation = corrected_linearisation;
                     // The Euler error grows as the step squared, the observed ratio as the
                     // step: aim the next step at half the allowed ratio.
                     let growth = if observed_ratio > 0.0 {
@@ -1246,42 +1388,45 @@ impl Kinematics {
                     step = (step * growth).min(1.0);
                 }
                 Err(e) => {
-                    step *= 0.5;
-                    if step < 1e-5 {
-                        return Err(ModelError::ContinuationFailed {
-                            fraction,
-                            cause: Box::new(e),
-                        });
+                    // A step cut short at the end of the path is halved until it ends before
+                    // the end: the halves that still reach past it would repeat the attempt
+                    // that failed.
+                    loop {
+                        step *= 0.5;
+                        if step < 1e-5 {
+                            return Err(ModelError::ContinuationFailed {
+                                fraction,
+                                cause: Box::new(e),
+                            });
+                        }
+                        if (fraction + step).min(1.0) != next {
+                            break;
+                        }
                     }
                 }
             }
         }
-        let (pose, _, det) = self.newton(joints, &pose, &FkmOptions::default())?;
-        Ok((pose, det))
+        Ok((pose, linearisation.det))
     }
 
-    /// df/dx (as rows) and the diagonal of df/dq at a pose, with det(df/dx): what one
-    /// continuation step needs, from a single evaluation of the chain states.
-    #[allow(clippy::type_complexity)]
-    fn tangent(
-        &self,
-        pose: &Pose,
-        joints: &Joints,
-    ) -> Result<(([[f64; 4]; 4], [f64; 4]), f64), ModelError> {
+    /// The linearisation of the closure at a pose, from one evaluation of the chain states:
+    /// where the continuation of the cold FKM starts. Fails where df/dx is singular to working
+    /// precision.
+    fn linearisation_at(&self, pose: &Pose, joints: &Joints) -> Result<Linearisation, ModelError> {
         let s = self.states(pose, joints);
         let (sin_t, cos_t) = sin_cos(pose.theta);
         let m = pose_jacobian_rows(&self.chains, self.geometry.h, &s, sin_t, cos_t);
         let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
-        let dq: [f64; 4] = std::array::from_fn(|i| s[i].d_phi());
-        let det = inverse4(&rows).map(|(_, det)| det).unwrap_or(0.0);
-        if !det.is_finite() || det == 0.0 {
-            return Err(ModelError::SingularJacobian {
-                iterations: 0,
-                residual: max_closure_error_mm(&self.chains, &s),
-                pivot: 0.0,
-            });
-        }
-        Ok(((rows, dq), det))
+        let (inverse, det) = inverse4(&rows).map_err(|pivot| ModelError::SingularJacobian {
+            iterations: 0,
+            residual: max_closure_error_mm(&self.chains, &s),
+            pivot,
+        })?;
+        Ok(Linearisation {
+            inverse,
+            det,
+            d_joints: std::array::from_fn(|i| s[i].d_phi()),
+        })
     }
 }
 
@@ -1433,16 +1578,80 @@ pub(crate) fn inverse4(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f64> {
     Ok((inv, det))
 }
 
-/// Solves a 4 x 4 system through [`inverse4`]; returns the solution and the determinant.
+/// [`inverse4`] for a matrix whose first two rows end in an exact zero, as df/dx does (chains 0
+/// and 1 do not see theta): the terms that multiply those zeros are left out and every other
+/// operation is [`inverse4`]'s in the same order, so the inverse and the determinant are the
+/// same numbers (up to the sign of an exact zero) for a third fewer operations. The singularity
+/// test is [`inverse4`]'s. The batch FKM's `solve4_theta_free_top` is the same elimination.
 #[inline(always)]
+fn inverse4_theta_free_top(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f64> {
+    let [
+        [a00, a01, a02, _],
+        [a10, a11, a12, _],
+        [a20, a21, a22, a23],
+        [a30, a31, a32, a33],
+    ] = *a;
+    let s0 = a00 * a11 - a10 * a01;
+    let s1 = a00 * a12 - a10 * a02;
+    let s3 = a01 * a12 - a11 * a02;
+    let c5 = a22 * a33 - a32 * a23;
+    let c4 = a21 * a33 - a31 * a23;
+    let c3 = a21 * a32 - a31 * a22;
+    let c2 = a20 * a33 - a30 * a23;
+    let c1 = a20 * a32 - a30 * a22;
+    let c0 = a20 * a31 - a30 * a21;
+    let det = s0 * c5 - s1 * c4 + s3 * c2;
+    let row_norms = (a00 * a00 + a01 * a01 + a02 * a02).sqrt()
+        * (a10 * a10 + a11 * a11 + a12 * a12).sqrt()
+        * (a20 * a20 + a21 * a21 + a22 * a22 + a23 * a23).sqrt()
+        * (a30 * a30 + a31 * a31 + a32 * a32 + a33 * a33).sqrt();
+    let ratio = det.abs() / row_norms;
+    if !(ratio > 1e-12) {
+        return Err(if ratio.is_finite() { ratio } else { 0.0 });
+    }
+    let d = 1.0 / det;
+    let inv = [
+        [
+            d * (a11 * c5 - a12 * c4),
+            d * (-a01 * c5 + a02 * c4),
+            d * (a33 * s3),
+            d * -(a23 * s3),
+        ],
+        [
+            d * (-a10 * c5 + a12 * c2),
+            d * (a00 * c5 - a02 * c2),
+            d * -(a33 * s1),
+            d * (a23 * s1),
+        ],
+        [
+            d * (a10 * c4 - a11 * c2),
+            d * (-a00 * c4 + a01 * c2),
+            d * (a33 * s0),
+            d * -(a23 * s0),
+        ],
+        [
+            d * (-a10 * c3 + a11 * c1 - a12 * c0),
+            d * (a00 * c3 - a01 * c1 + a02 * c0),
+            d * (-a30 * s3 + a31 * s1 - a32 * s0),
+            d * (a20 * s3 - a21 * s1 + a22 * s0),
+        ],
+    ];
+    Ok((inv, det))
+}
+
+/// The product of a 4 x 4 matrix (such as an inverse from [`inverse4`]) and a vector.
+#[inline(always)]
+fn multiply4(m: &[[f64; 4]; 4], v: [f64; 4]) -> [f64; 4] {
+    std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2] + m[r][3] * v[3])
+}
+
+/// Solves a 4 x 4 system through [`inverse4`]; returns the solution and the determinant. The
+/// FKM's Newton does the same in two steps, keeping the inverse; this is what the tests of the
+/// solvers compare against.
+#[cfg(test)]
 pub(crate) fn solve4(a: [[f64; 4]; 4], b: [f64; 4]) -> Result<([f64; 4], f64), f64> {
     let (inv, det) = inverse4(&a)?;
-    Ok((
-        std::array::from_fn(|r| {
-            inv[r][0] * b[0] + inv[r][1] * b[1] + inv[r][2] * b[2] + inv[r][3] * b[3]
-        }),
-        det,
-    ))
+    Ok((multiply4(&inv, b), det))
 }
 
 #[cfg(test)]
@@ -1507,6 +1716,179 @@ mod tests {
         let q = Joints([0.1, 0.1, 0.2, -0.1]);
         assert_eq!(twin.assembly_mode(&pose, &q), None);
         assert!(twin.fkm_with_mode(&q, &pose).is_err());
+    }
+
+    /// A geometry with lengths moved by up to 4 mm and angles by up to 1 deg, tilted by up to
+    /// 1 deg when `tilted`, a pose of its workspace, its joints, and a guess off it by up to
+    /// `guess_off` mm along each coordinate (and theta by the same length over h).
+    fn linearisation_case(
+        guess_off: f64,
+    ) -> impl proptest::strategy::Strategy<Value = (Kinematics, Pose, Joints, Pose)> {
+        use proptest::prelude::*;
+        (
+            proptest::collection::vec(-1.0..1.0_f64, PARAMETER_COUNT + 4),
+            any::<bool>(),
+            (
+                -450.0..450.0_f64,
+                -500.0..400.0_f64,
+                -700.0..0.0_f64,
+                -45.0..45.0_f64,
+            ),
+            proptest::array::uniform4(-1.0..1.0_f64),
+        )
+            .prop_filter_map(
+                "pose outside the workspace",
+                move |(u, tilted, (x, y, z, theta), off)| {
+                    let mut k = Geometry::par4_nominal().to_vector();
+                    for (i, v) in k.iter_mut().enumerate() {
+                        *v += match crate::parameter_kind(i) {
+                            crate::ParameterKind::Length => 4.0 * u[i],
+                            crate::ParameterKind::Angle => 1.0_f64.to_radians() * u[i],
+                        };
+                    }
+                    let mut g = Geometry::from_vector(&k).ok()?;
+                    if tilted {
+                        for (c, t) in g.chains.iter_mut().zip(&u[PARAMETER_COUNT..]) {
+                            c.tilt = t.to_radians();
+                        }
+                    }
+                    let model = g.kinematics();
+                    let pose = Pose::from_degrees(x, y, z, theta);
+                    if !model.in_workspace(&pose, &crate::WorkspaceLimits::default()) {
+                        return None;
+                    }
+                    let q = model.ikm(&pose).ok()?;
+                    let guess = Pose::new(
+                        pose.x + guess_off * off[0],
+                        pose.y + guess_off * off[1],
+                        pose.z + guess_off * off[2],
+                        pose.theta + guess_off * off[3] / g.h,
+                    );
+                    Some((model, pose, q, guess))
+                },
+            )
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 512, ..proptest::prelude::ProptestConfig::default() })]
+
+        /// The linearisation the cold FKM's corrector returns with its answer is the closure's
+        /// there: df/dq against central differences of the residuals in each joint, the
+        /// inverse of df/dx against central differences in each coordinate, the determinant's
+        /// sign against the assembly mode; and the structured inverse is `inverse4`'s.
+        #[test]
+        fn the_correctors_linearisation_is_the_closures((model, pose, q, guess) in linearisation_case(5.0)) {
+            let options = FkmOptions { tolerance: COLD_LAST_STEP_MM, max_iterations: 8 };
+            let Ok((answer, linearisation)) =
+                model.newton_corrector(&q, &guess, &options, NewtonStop::StepBelowTolerance)
+            else {
+                return Err(proptest::test_runner::TestCaseError::reject("Newton failed"));
+            };
+            proptest::prop_assert!(crate::pose::Pose::to_array(&answer).iter().zip(pose.to_array()).all(|(a, b)| (a - b).abs() < 1e-8));
+
+            let step = 1e-5;
+            let residuals = |p: &Pose, j: &Joints| model.closure_residuals(p, j);
+            let d_joints_fd: [f64; 4] = std::array::from_fn(|i| {
+                let (mut up, mut down) = (q, q);
+                up.0[i] += step;
+                down.0[i] -= step;
+                (residuals(&answer, &up)[i] - residuals(&answer, &down)[i]) / (2.0 * step)
+            });
+            let scale = d_joints_fd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            for i in 0..4 {
+                proptest::prop_assert!(
+                    (linearisation.d_joints[i] - d_joints_fd[i]).abs() <= 1e-7 * scale,
+                    "df/dq {:?} vs central differences {:?}", linearisation.d_joints, d_joints_fd
+                );
+            }
+
+            // Columns of df/dx by central differences; (df/dx)^-1 df/dx must be the identity.
+            let columns: [[f64; 4]; 4] = std::array::from_fn(|c| {
+                let h = if c == 3 { step / model.geometry.h } else { step };
+                let (mut up, mut down) = (answer.to_array(), answer.to_array());
+                up[c] += h;
+                down[c] -= h;
+                let (fu, fd) = (
+                    residuals(&Pose::from_array(up), &q),
+                    residuals(&Pose::from_array(down), &q),
+                );
+                std::array::from_fn(|r| (fu[r] - fd[r]) / (2.0 * h))
+            });
+            for r in 0..4 {
+                for c in 0..4 {
+                    let product: f64 = (0..4).map(|k| linearisation.inverse[r][k] * columns[c][k]).sum();
+                    let identity = if r == c { 1.0 } else { 0.0 };
+                    // Row 3 is d theta, whose entries are about 1/h of the others.
+                    let unit = if r == 3 && c != 3 { 1.0 / model.geometry.h } else if c == 3 && r != 3 { model.geometry.h } else { 1.0 };
+                    proptest::prop_assert!(
+                        (product - identity).abs() <= 1e-6 * unit,
+                        "(df/dx)^-1 df/dx entry ({r}, {c}) is {product:e}"
+                    );
+                }
+            }
+            proptest::prop_assert_eq!(
+                AssemblyMode::of_determinant(linearisation.det),
+                model.assembly_mode(&answer, &q)
+            );
+
+            let m = model.closure_jacobian_pose(&answer, &q);
+            let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
+            let (structured, full) = (inverse4_theta_free_top(&rows), inverse4(&rows));
+            proptest::prop_assert_eq!(structured, full);
+        }
+    }
+
+    /// A corrector that stops near the path ([`NewtonStop::NearPath`]) leaves its point close to
+    /// the answer, compared with the correction it measures: on 5,000 cases for each size of
+    /// guess error (up to 5, 20 and 50 mm per coordinate; the continuation accepts corrections
+    /// of up to a quarter of motions of a hundred millimetres or two), the point is within
+    /// 2e-3 mm of the answer and within 2e-4 of the correction. Newton's estimate of the error
+    /// is fooled by a few times at most, so these bounds are about three times what was seen.
+    #[test]
+    fn points_near_the_path_are_close_to_it_for_the_correction_they_measure() {
+        use proptest::strategy::{Strategy, ValueTree};
+        let on_path = FkmOptions {
+            tolerance: COLD_PATH_TOLERANCE_MM,
+            max_iterations: 8,
+        };
+        let tight = FkmOptions {
+            tolerance: COLD_LAST_STEP_MM,
+            max_iterations: 30,
+        };
+        for guess_off in [5.0, 20.0, 50.0] {
+            let mut runner = proptest::test_runner::TestRunner::deterministic();
+            let cases = linearisation_case(guess_off);
+            let (mut checked, mut worst_gap, mut worst_ratio) = (0, 0.0_f64, 0.0_f64);
+            while checked < 5_000 {
+                let Ok(tree) = cases.new_tree(&mut runner) else {
+                    continue;
+                };
+                let (model, _, q, guess) = tree.current();
+                let (Ok((near, _)), Ok((answer, _))) = (
+                    model.newton_corrector(&q, &guess, &on_path, NewtonStop::NearPath),
+                    model.newton_corrector(&q, &guess, &tight, NewtonStop::StepBelowTolerance),
+                ) else {
+                    continue;
+                };
+                checked += 1;
+                let h = model.geometry.h;
+                let distance = |a: &Pose, b: &Pose| {
+                    ((a.x - b.x).powi(2) + (a.y - b.y).powi(2) + (a.z - b.z).powi(2))
+                        .sqrt()
+                        .max(h * (a.theta - b.theta).abs())
+                };
+                let (gap, correction) = (distance(&near, &answer), distance(&guess, &answer));
+                assert!(
+                    gap <= 2e-3 && gap <= 2e-4 * correction,
+                    "{gap:e} mm from the answer, for a correction of {correction:e} mm"
+                );
+                worst_gap = worst_gap.max(gap);
+                worst_ratio = worst_ratio.max(gap / correction);
+            }
+            eprintln!(
+                "guesses up to {guess_off} mm off: {checked} points near the path, at most {worst_gap:.2e} mm and {worst_ratio:.2e} of the correction from the answer"
+            );
+        }
     }
 
     #[test]

@@ -80,10 +80,10 @@ fn the_row_that_jumped_is_assembled_on_its_branch() {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 1024, max_global_rejects: 1_000_000, ..ProptestConfig::default() })]
 
-    /// Every success of the cold FKM gives back the joints through the IKM, has the home pose's
-    /// assembly mode, is the densely stepped continuation's pose, and is the pose
-    /// `follow_geometry_change` carries the nominal's pose of the joints to; every failure is a
-    /// typed error.
+    /// Every success of the cold FKM gives back the joints through the IKM, closes the chains
+    /// to 1e-10 mm, has the home pose's assembly mode, is the densely stepped continuation's
+    /// pose, and is the pose `follow_geometry_change` carries the nominal's pose of the joints
+    /// to; every failure is a typed error.
     #[test]
     fn every_cold_fkm_answer_is_the_home_modes_pose((changed, _pose, q) in tilted_case(-450.0..450.0, -500.0..400.0, -700.0..0.0)) {
         let model = changed.kinematics();
@@ -93,6 +93,12 @@ proptest! {
             Ok(cold) => {
                 let error = max_joint_error(&model, &cold, &q);
                 prop_assert!(error < 1e-9, "IKM round trip {error:e} rad");
+                // Converged as the warm FKM is (its default tolerance).
+                let closure = model
+                    .closure_errors_mm(&cold, &q)
+                    .iter()
+                    .fold(0.0_f64, |m, e| m.max(e.abs()));
+                prop_assert!(closure <= 1e-10, "closure error {closure:e} mm");
                 prop_assert_eq!(model.assembly_mode(&cold, &q), home_mode);
                 if let Some(dense) = dense_continuation(&model, &q, 4_000) {
                     prop_assert!(
@@ -103,11 +109,14 @@ proptest! {
                 // The nominal's pose of the joints, carried through the change. A change of a
                 // few millimetres moves a pose of the usable workspace by a few millimetres; a
                 // nominal pose farther away is on the far side of a fold of the closure
-                // solutions, where the two paths need not meet.
+                // solutions, where the two paths need not meet. The turn counts, as h theta:
+                // a nominal pose 11 mm from the answer but turned 73 deg from it was carried
+                // to another solution than the answer's.
                 let nominal = Geometry::par4_nominal();
                 if let Ok(start) = nominal.kinematics().fkm_cold(&q)
                     && nominal.kinematics().in_workspace(&start, &WorkspaceLimits::default())
-                    && pose_distance(&start, &cold) < 20.0
+                    && pose_distance(&start, &cold)
+                        .max(changed.h * (start.theta - cold.theta).abs()) < 20.0
                     && let Ok(followed) = follow_geometry_change(&nominal, &start, &changed, &q)
                 {
                     prop_assert!(
