@@ -530,14 +530,19 @@ fn a_row_no_geometry_assembles_is_excluded_with_its_pairs() {
 /// continuation accepted only steps that Newton corrects little, the restart was kept in
 /// 50 863 (the inverse stage converged to a wrong minimum, every theta about 0.78 times the
 /// true one); the campaigns' points are the true robot's cold FKM, and with the fixed
-/// continuation the restart is kept in 50 860 instead: the nested solve over the rows the
-/// nominal assembles starts the distance solve again, and that is kept.
+/// continuation a restart is tried in 50 860 instead: the nested solve over the rows the
+/// nominal assembles starts the distance solve again. The restart was kept until the cold
+/// FKM's continuation was made cheaper, which moved the start poses in their last digits; since
+/// then the first solve is kept. Both end on the same optimum (a debugging print, not kept,
+/// showed rms 0.0088599078834 mm either way and the first solve's sum of squares moving from
+/// 0.0047098780622079 to 0.0047098780621864), so which one is kept is a matter of the last
+/// digits: the test asks that the restart be tried.
 #[test]
 fn far_starts_over_the_true_workspace_reach_the_noise_level() {
     let sigma = 0.015 / 3f64.sqrt();
     let options = IdentifyOptions::default();
     let pairs = PairSelection::Consecutive.pairs(120).unwrap();
-    let mut restarts_kept = Vec::new();
+    let (mut restarts_tried, mut restarts_kept) = (Vec::new(), Vec::new());
     for seed in 50_850..50_870 {
         let mut rng = common::rng(seed);
         let truth = common::random_truth(&mut rng, 8.0, 1.0);
@@ -562,15 +567,17 @@ fn far_starts_over_the_true_workspace_reach_the_noise_level() {
         );
         let (mm, deg) = worst_errors(&r.geometry, &truth, &options.selection);
         assert!(mm < 0.5 && deg < 0.05, "seed {seed}: {mm} mm, {deg} deg");
-        if r.restart
-            .as_ref()
-            .is_some_and(|restart| restart.kept_restart)
-        {
-            restarts_kept.push(seed);
+        if let Some(restart) = &r.restart {
+            restarts_tried.push(seed);
+            if restart.kept_restart {
+                restarts_kept.push(seed);
+            }
         }
     }
-    println!("20 of 20 at the noise level; restarts kept in {restarts_kept:?}");
-    assert!(restarts_kept.contains(&50_860), "{restarts_kept:?}");
+    println!(
+        "20 of 20 at the noise level; restarts tried in {restarts_tried:?}, kept in {restarts_kept:?}"
+    );
+    assert!(restarts_tried.contains(&50_860), "{restarts_tried:?}");
 }
 
 /// The streamed normal equations take the same route through a campaign with rows the nominal
