@@ -157,6 +157,6 @@ mod tests {
     fn work_handed_to_the_pool_runs_on_one_of_its_workers() {
         // The test harness's threads are not rayon workers.
         assert_eq!(rayon::current_thread_index(), None);
-        assert!(super::on_worker(|| rayon::current_thread_index()).is_some());
+        assert!(super::on_worker(rayon::current_thread_index).is_some());
     }
 }
