@@ -32,11 +32,15 @@ use crate::{Campaign, ExcludedRow, Exclusion, IdentifyError, RowFailure, Stage, 
 const INVERSE_STAGE_ITERATION_FACTOR: usize = 10;
 
 /// The first stage only starts the distance solve, which polishes the parameters to the
-/// user's tolerances from wherever the stage ends: ftol and xtol of 1e-8 (a sum of squares
-/// within about 1e-8 of its minimum, parameters within about 1e-4 of their standard
-/// deviations) are far inside the distance solve's basin, and save the stage's last
-/// iterations, which polish digits the distance solve does not use.
-const INVERSE_STAGE_TOLERANCE: f64 = 1e-8;
+/// user's tolerances from wherever the stage ends. With ftol and xtol of 1e-5 the stage's sum
+/// of squares S ends within about 1e-5 S of its minimum, that is 1e-5 (m - n) residual
+/// variances: the parameters within about 0.1 of their standard deviations for campaign_a
+/// (m - n = 332), a few for 100,000 points, where the standard deviations are microns. That
+/// is far inside the distance solve's basin, and saves the stage's last iteration, which
+/// only polishes digits the distance solve does not use (campaign_a: 4 stage iterations
+/// instead of 5, the same optimum; `docs/performance.md`, "Identifying on a worker of the
+/// pool").
+const INVERSE_STAGE_TOLERANCE: f64 = 1e-5;
 
 /// Registration residuals far above the distance residuals mark a fit that found distances
 /// but not the points. At a true optimum the ratio of the two rms was 1.72 for campaign_a and
