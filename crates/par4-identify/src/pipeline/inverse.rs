@@ -215,7 +215,7 @@ fn measured_model_distances(
     let points: Vec<[f64; 3]> = poses
         .par_iter()
         .zip(campaign.joints().par_iter())
-        .with_min_len(64)
+        .with_min_len(32)
         .map(|(pose, q)| match model.fkm(q, pose) {
             Ok(plate) if pose.x.is_finite() => {
                 let p = model.reflector_point(&plate);

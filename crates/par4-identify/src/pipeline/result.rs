@@ -423,7 +423,7 @@ pub(crate) fn assemble_each(
     joints
         .par_iter()
         .zip(guesses)
-        .with_min_len(64)
+        .with_min_len(16)
         .map(|(q, guess)| guess.map_or_else(|| model.fkm_cold(q), |guess| model.fkm(q, &guess)))
         .collect()
 }

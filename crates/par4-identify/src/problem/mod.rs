@@ -56,7 +56,7 @@ pub fn cold_poses(geometry: &Geometry, campaign: &Campaign) -> Result<Vec<Pose>,
 }
 
 /// Rows per parallel task of a cold FKM over a campaign. A cold FKM is a continuation of a
-/// few microseconds (about 19,000 instructions on campaign_a's rows), so 16 outweigh their
+/// few microseconds (about 11,000 instructions on campaign_a's rows), so 16 outweigh their
 /// scheduling; rayon only splits a range whose halves keep this minimum, so a campaign of 120
 /// rows runs in four tasks (with 64, in one).
 const COLD_FKM_ROWS_PER_TASK: usize = 16;
