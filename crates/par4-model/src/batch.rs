@@ -26,6 +26,7 @@
 //! d . w_i instead of d_z, the FKM computes the tilted arm tips once per group. The IKM chooses
 //! the formulas once per call, the FKM once per group, outside the lane loops.
 
+use crate::kinematics::theta_free_top_adjugate;
 use crate::scalar::{atan2_positive, atan2_positive_in_range, sin_cos_lanes, sin_cos_poly};
 use crate::{FkmOptions, Joints, Kinematics, ModelError, Pose};
 
@@ -561,52 +562,10 @@ fn lane_mask<const N: usize>(flags: &[bool; N]) -> u32 {
 /// margin of 1e-6 so that any matrix accepted here is also accepted by the scalar test.
 #[inline(always)]
 fn solve4_theta_free_top(a: &[[f64; 4]; 4], b: [f64; 4]) -> ([f64; 4], bool) {
-    let [
-        [a00, a01, a02, _],
-        [a10, a11, a12, _],
-        [a20, a21, a22, a23],
-        [a30, a31, a32, a33],
-    ] = *a;
-    let s0 = a00 * a11 - a10 * a01;
-    let s1 = a00 * a12 - a10 * a02;
-    let s3 = a01 * a12 - a11 * a02;
-    let c5 = a22 * a33 - a32 * a23;
-    let c4 = a21 * a33 - a31 * a23;
-    let c3 = a21 * a32 - a31 * a22;
-    let c2 = a20 * a33 - a30 * a23;
-    let c1 = a20 * a32 - a30 * a22;
-    let c0 = a20 * a31 - a30 * a21;
-    let det = s0 * c5 - s1 * c4 + s3 * c2;
+    let (inv, det) = theta_free_top_adjugate(a);
     let norm_sq = |r: &[f64; 4]| r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3];
     let hadamard_sq = norm_sq(&a[0]) * norm_sq(&a[1]) * norm_sq(&a[2]) * norm_sq(&a[3]);
     let regular = det * det > (1e-12 * 1e-12 * (1.0 + 1e-6)) * hadamard_sq;
-    let d = 1.0 / det;
-    let inv = [
-        [
-            d * (a11 * c5 - a12 * c4),
-            d * (-a01 * c5 + a02 * c4),
-            d * (a33 * s3),
-            d * -(a23 * s3),
-        ],
-        [
-            d * (-a10 * c5 + a12 * c2),
-            d * (a00 * c5 - a02 * c2),
-            d * -(a33 * s1),
-            d * (a23 * s1),
-        ],
-        [
-            d * (a10 * c4 - a11 * c2),
-            d * (-a00 * c4 + a01 * c2),
-            d * (a33 * s0),
-            d * -(a23 * s0),
-        ],
-        [
-            d * (-a10 * c3 + a11 * c1 - a12 * c0),
-            d * (a00 * c3 - a01 * c1 + a02 * c0),
-            d * (-a30 * s3 + a31 * s1 - a32 * s0),
-            d * (a20 * s3 - a21 * s1 + a22 * s0),
-        ],
-    ];
     let x = std::array::from_fn(|r| {
         inv[r][0] * b[0] + inv[r][1] * b[1] + inv[r][2] * b[2] + inv[r][3] * b[3]
     });

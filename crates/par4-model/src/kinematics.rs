@@ -1582,9 +1582,33 @@ pub(crate) fn inverse4(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f64> {
 /// and 1 do not see theta): the terms that multiply those zeros are left out and every other
 /// operation is [`inverse4`]'s in the same order, so the inverse and the determinant are the
 /// same numbers (up to the sign of an exact zero) for a third fewer operations. The singularity
-/// test is [`inverse4`]'s. The batch FKM's `solve4_theta_free_top` is the same elimination.
+/// test is [`inverse4`]'s.
 #[inline(always)]
 fn inverse4_theta_free_top(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f64> {
+    let (inv, det) = theta_free_top_adjugate(a);
+    let [
+        [a00, a01, a02, _],
+        [a10, a11, a12, _],
+        [a20, a21, a22, a23],
+        [a30, a31, a32, a33],
+    ] = *a;
+    let row_norms = (a00 * a00 + a01 * a01 + a02 * a02).sqrt()
+        * (a10 * a10 + a11 * a11 + a12 * a12).sqrt()
+        * (a20 * a20 + a21 * a21 + a22 * a22 + a23 * a23).sqrt()
+        * (a30 * a30 + a31 * a31 + a32 * a32 + a33 * a33).sqrt();
+    let ratio = det.abs() / row_norms;
+    if !(ratio > 1e-12) {
+        return Err(if ratio.is_finite() { ratio } else { 0.0 });
+    }
+    Ok((inv, det))
+}
+
+/// The inverse (adjugate over determinant) and the determinant of a 4 x 4 matrix whose first
+/// two rows end in an exact zero, without any singularity test: the elimination that
+/// [`inverse4_theta_free_top`] and the batch FKM's `solve4_theta_free_top` share, each with
+/// its own test of the determinant (branch-free in the batch).
+#[inline(always)]
+pub(crate) fn theta_free_top_adjugate(a: &[[f64; 4]; 4]) -> ([[f64; 4]; 4], f64) {
     let [
         [a00, a01, a02, _],
         [a10, a11, a12, _],
@@ -1601,14 +1625,6 @@ fn inverse4_theta_free_top(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f6
     let c1 = a20 * a32 - a30 * a22;
     let c0 = a20 * a31 - a30 * a21;
     let det = s0 * c5 - s1 * c4 + s3 * c2;
-    let row_norms = (a00 * a00 + a01 * a01 + a02 * a02).sqrt()
-        * (a10 * a10 + a11 * a11 + a12 * a12).sqrt()
-        * (a20 * a20 + a21 * a21 + a22 * a22 + a23 * a23).sqrt()
-        * (a30 * a30 + a31 * a31 + a32 * a32 + a33 * a33).sqrt();
-    let ratio = det.abs() / row_norms;
-    if !(ratio > 1e-12) {
-        return Err(if ratio.is_finite() { ratio } else { 0.0 });
-    }
     let d = 1.0 / det;
     let inv = [
         [
@@ -1636,7 +1652,7 @@ fn inverse4_theta_free_top(a: &[[f64; 4]; 4]) -> Result<([[f64; 4]; 4], f64), f6
             d * (a20 * s3 - a21 * s1 + a22 * s0),
         ],
     ];
-    Ok((inv, det))
+    (inv, det)
 }
 
 /// The product of a 4 x 4 matrix (such as an inverse from [`inverse4`]) and a vector.
