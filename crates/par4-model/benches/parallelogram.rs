@@ -12,21 +12,9 @@ use par4_model::{Geometry, Joints, PlatePose, Pose, WorkspaceLimits};
 const BATCH: usize = 2_000;
 const DEFECTS: &str = include_str!("../../../fixtures/parallelogram/defects.toml");
 
-/// A small deterministic generator, so the bench needs no extra dependency.
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next_unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_unit()
-    }
-}
+#[path = "support/split_mix.rs"]
+mod split_mix;
+use split_mix::SplitMix;
 
 fn parallelogram(c: &mut Criterion) {
     let defective = Geometry::from_toml_str(DEFECTS).expect("fixture");
