@@ -312,6 +312,7 @@ impl<'a> Engine<'a> {
                         rcond,
                     )
                 };
+                let point_sensitivities = problem.take_point_sensitivities(&geometry);
                 let solution = Solution {
                     geometry,
                     model_distances: add(&residuals, problem.measured()),
@@ -319,6 +320,7 @@ impl<'a> Engine<'a> {
                     uncertainty,
                     report: result.report,
                     poses: problem.poses().to_vec(),
+                    point_sensitivities,
                 };
                 (solution, problem.measured().to_vec())
             }
@@ -361,6 +363,7 @@ impl<'a> Engine<'a> {
                     uncertainty,
                     report: result.report,
                     poses: problem.poses().to_vec(),
+                    point_sensitivities: None,
                 };
                 (solution, problem.measured_distances())
             }
@@ -770,6 +773,9 @@ fn partly_assembled(
         poses[k] = result.poses[j];
     }
     result.poses = poses;
+    if let Some(sensitivities) = result.point_sensitivities.as_mut() {
+        sensitivities.renumber(&used);
+    }
     result.pairs = sub.kept_pairs.iter().map(|&p| pairs[p]).collect();
     result.inverse_stage = Some(stage);
     result.dropped_pairs = pairs.len() - result.pairs.len();

@@ -185,6 +185,7 @@ fn identify_ikm_in_pool(
         uncertainty: inverse.uncertainty.clone(),
         report: inverse.report.clone(),
         poses,
+        point_sensitivities: None,
     };
     let dropped_pairs = pairs.len() - kept.len();
     let mut identification =

@@ -56,6 +56,7 @@ use super::result::{
 };
 use crate::campaign::{SubCampaign, point_distance};
 use crate::error::FlaggedShot;
+use crate::problem::tracking::PointSensitivities;
 use crate::{
     Campaign, IdentifyError, Loss, ParameterSelection, RigidTransform, Stage, register_points,
 };
@@ -77,6 +78,14 @@ const REGISTRATION_ROUNDS: usize = 4;
 /// rounding, and a statistic of rounding divided by rounding would fail shots at random.
 const SCALE_FLOOR_MM: f64 = 1e-4;
 
+/// The re-solves inside the exclusion loop stop at this ftol and xtol (or the job's, when
+/// looser), and the loop's last result is then solved again to the job's tolerances. From the
+/// previous solution the cost falls by some 1e-5 of itself in the second iteration and 1e-9
+/// in the third (the four re-solves of the outlier bench's spoiled campaign_a): a re-solve
+/// stops after two iterations instead of four or five, within about 1e-3 standard
+/// deviations of its optimum, which the statistics of the next round do not feel.
+const INTERMEDIATE_TOLERANCE: f64 = 1e-4;
+
 /// Fewer shots than this are not tested: the median of a handful is no noise estimate.
 const MIN_TESTED_SHOTS: usize = 8;
 
@@ -92,6 +101,10 @@ const MIN_DELETION_RESIDUAL_VARIANCE: f64 = 1e-6;
 
 /// Rows per parallel task of the test's per-row work (a few microseconds each).
 const ROWS_PER_TASK: usize = 16;
+
+/// Deleted fits per parallel task (each a microsecond or two with campaign_a's 120 shots:
+/// a deleted geometry, or the offsets of every shot there and their median).
+const DELETIONS_PER_TASK: usize = 16;
 
 /// The statistic and offset of every row, and the scale they are judged by.
 struct Evidence {
@@ -115,13 +128,16 @@ pub(crate) struct Leverage<'a> {
     /// other formulations.
     pairs: Vec<(usize, usize)>,
     loss: Loss,
+    /// dp/dK as the solve left it at the same geometry, and the entry of each campaign row
+    /// there: taken instead of computed where the row's pose is the one they belong to.
+    solved: Option<(&'a PointSensitivities, Vec<Option<usize>>)>,
 }
 
 impl<'a> Leverage<'a> {
     /// The leverage of `result`'s estimates, or None when their covariance is not known (a
     /// rank-deficient selection, a fit without residual degrees of freedom).
     fn of(
-        result: &Identified,
+        result: &'a Identified,
         joints: &'a [Joints],
         formulation: Formulation,
         loss: Loss,
@@ -150,7 +166,23 @@ impl<'a> Leverage<'a> {
                 covariance[i * n + j] = std[i] * std[j] * rho / (sigma * sigma);
             }
         }
+        let solved = id
+            .point_sensitivities
+            .as_ref()
+            .filter(|s| {
+                s.columns == n && bits_equal(&s.geometry, &id.geometry.to_extended_vector())
+            })
+            .map(|s| {
+                let mut entry = vec![None; joints.len()];
+                for (i, &row) in s.rows.iter().enumerate() {
+                    if let Some(to) = entry.get_mut(row) {
+                        *to = Some(i);
+                    }
+                }
+                (s, entry)
+            });
         Some(Self {
+            solved,
             model: id.geometry.kinematics(),
             joints,
             columns,
@@ -168,9 +200,21 @@ impl<'a> Leverage<'a> {
         })
     }
 
+    /// dp/dK at the pose of row k as the solve left it, when it did for this pose.
+    fn solved_entry(&self, k: usize, pose: &Pose) -> Option<&[f64]> {
+        let (solved, entry) = self.solved.as_ref()?;
+        let i = (*entry.get(k)?)?;
+        bits_equal(&pose_values(&solved.poses[i]), &pose_values(pose)).then(|| solved.position(i))
+    }
+
     /// dp/dK at the pose of row k in the selected columns, into `out` (3 rows of n, row
-    /// after row); zeros where the sensitivity cannot be evaluated.
+    /// after row); zeros where the sensitivity cannot be evaluated. Those of the solve when
+    /// it left them for this pose.
     fn sensitivity_into(&self, k: usize, pose: &Pose, out: &mut [f64]) {
+        if let Some(solved) = self.solved_entry(k, pose) {
+            out.copy_from_slice(solved);
+            return;
+        }
         let mut sensitivity = [[0.0; EXTENDED_PARAMETER_COUNT]; 4];
         let evaluated = if self.columns.iter().all(|&c| c < PARAMETER_COUNT) {
             // The 29 columns of K are cheaper than the extended 33 (no tilt derivatives).
@@ -211,19 +255,39 @@ impl<'a> Leverage<'a> {
     /// rigidly, which distances cannot see and the registration takes out anyway, would
     /// count as uncertainty of every offset and inflate the statistic's denominator.
     ///
-    /// The rows are stacked (3 per shot) so that S~ C is one matrix product.
-    fn spreads(&self, poses: &[Pose], model: &[[f64; 3]], inliers: &[usize]) -> Spreads {
+    /// The rows are stacked (3 per shot) so that S~ C is one matrix product per block of
+    /// rows; S~ is formed in place of S, which the deletions do not need (a distance's row
+    /// u^T (S_a - S_b) equals u^T (S~_a - S~_b): the rigid motions it drops move both ends of
+    /// the distance alike to first order).
+    ///
+    /// With them, each row's offset e_k (robot frame; NaN where the row is not judged) is
+    /// judged against V_k = I + spread = L L^T, and e and S~ are whitened by L (L^-1 e and
+    /// L^-1 S~, in place of S~) for the deletions.
+    fn spreads(
+        &self,
+        poses: &[Pose],
+        model: &[[f64; 3]],
+        inliers: &[usize],
+        offsets: &[Vector3<f64>],
+    ) -> Spreads {
         let n = self.columns.len();
+        let width = 3 * n;
         let rows = poses.len();
-        let mut s = vec![0.0; rows * 3 * n];
-        s.par_chunks_mut((3 * n).max(1))
-            .enumerate()
-            .with_min_len(ROWS_PER_TASK)
-            .for_each(|(k, out)| {
-                if poses[k].x.is_finite() {
-                    self.sensitivity_into(k, &poses[k], out);
-                }
-            });
+        let mut s = vec![0.0; rows * width];
+        let fill = |(k, out): (usize, &mut [f64])| {
+            if poses[k].x.is_finite() {
+                self.sensitivity_into(k, &poses[k], out);
+            }
+        };
+        // Copying those the solve left is cheaper than a parallel region.
+        if (0..rows).all(|k| !poses[k].x.is_finite() || self.solved_entry(k, &poses[k]).is_some()) {
+            s.chunks_exact_mut(width.max(1)).enumerate().for_each(fill);
+        } else {
+            s.par_chunks_mut(width.max(1))
+                .enumerate()
+                .with_min_len(ROWS_PER_TASK)
+                .for_each(fill);
+        }
         let centroid = inliers
             .iter()
             .fold(Vector3::zeros(), |sum, &k| sum + Vector3::from(model[k]))
@@ -239,15 +303,15 @@ impl<'a> Leverage<'a> {
         };
         // sum G^T G and sum G^T S: G^T = [[p]x ; I] (the cross matrix is skew).
         let mut normal = Matrix6::<f64>::zeros();
-        let mut coupling = vec![0.0; 6 * n];
+        let mut coupling = [0.0; 6 * EXTENDED_PARAMETER_COUNT];
         for &k in inliers {
             let g = rigid(k);
             normal += g.transpose() * g;
             let p = arm(k);
-            let sk = &s[k * 3 * n..(k + 1) * 3 * n];
+            let sk = &s[k * width..(k + 1) * width];
             let (s0, rest) = sk.split_at(n);
             let (s1, s2) = rest.split_at(n);
-            let (c012, c345) = coupling.split_at_mut(3 * n);
+            let (c012, c345) = coupling[..6 * n].split_at_mut(3 * n);
             let (c0, rest) = c012.split_at_mut(n);
             let (c1, c2) = rest.split_at_mut(n);
             let (c3, rest) = c345.split_at_mut(n);
@@ -264,12 +328,13 @@ impl<'a> Leverage<'a> {
         }
         let Some(normal_inverse) = normal.try_inverse() else {
             return Spreads {
-                spread: vec![Matrix3::zeros(); rows],
-                unabsorbed: Vec::new(),
-                sensitivity: s,
+                motions: Vec::new(),
+                factors: vec![None; rows],
+                normalised: vec![f64::NAN; rows],
+                whitened: vec![Vector3::zeros(); rows],
             };
         };
-        let mut absorbed = vec![0.0; 6 * n];
+        let mut absorbed = [0.0; 6 * EXTENDED_PARAMETER_COUNT];
         for r in 0..6 {
             for i in 0..n {
                 absorbed[r * n + i] = (0..6)
@@ -277,69 +342,118 @@ impl<'a> Leverage<'a> {
                     .sum();
             }
         }
-        let mut unabsorbed = vec![0.0; rows * 3 * n];
-        unabsorbed
-            .par_chunks_mut((3 * n).max(1))
-            .enumerate()
-            .with_min_len(ROWS_PER_TASK)
-            .for_each(|(k, out)| {
-                if !poses[k].x.is_finite() {
-                    return;
-                }
-                // S_k - G_k A with G_k A = -[p]x A_rotation + A_translation.
-                let p = arm(k);
-                let sk = &s[k * 3 * n..(k + 1) * 3 * n];
-                let a = |r: usize, i: usize| absorbed[r * n + i];
-                for i in 0..n {
-                    out[i] = sk[i] - (p[2] * a(1, i) - p[1] * a(2, i) + a(3, i));
-                    out[n + i] = sk[n + i] - (p[0] * a(2, i) - p[2] * a(0, i) + a(4, i));
-                    out[2 * n + i] = sk[2 * n + i] - (p[1] * a(0, i) - p[0] * a(1, i) + a(5, i));
-                }
-            });
-        let mut weighted = vec![0.0; rows * 3 * n];
-        product_in_row_tasks(
-            &mut weighted,
-            &unabsorbed,
-            MatRef::from_row_major_slice(&self.covariance, n, n),
-            3 * ROWS_PER_TASK,
-        );
         let mut in_registration = vec![false; rows];
         for &k in inliers {
             in_registration[k] = true;
         }
-        let spread = (0..rows)
-            .into_par_iter()
-            .with_min_len(ROWS_PER_TASK)
-            .map(|k| {
-                if !poses[k].x.is_finite() {
-                    return Matrix3::zeros();
-                }
-                let g = rigid(k);
-                let u = &unabsorbed[k * 3 * n..(k + 1) * 3 * n];
-                let w = &weighted[k * 3 * n..(k + 1) * 3 * n];
-                let spread = Matrix3::from_fn(|a, b| {
-                    (0..n).map(|i| w[a * n + i] * u[b * n + i]).sum::<f64>()
-                });
-                let registration = g * normal_inverse * g.transpose();
-                let sign = if in_registration[k] { -1.0 } else { 1.0 };
-                spread * self.residual_variance + registration * sign
-            })
-            .collect();
+        let covariance = MatRef::from_row_major_slice(&self.covariance, n, n);
+        let mut spread = vec![Matrix3::zeros(); rows];
+        let mut factors = vec![None; rows];
+        let mut normalised = vec![f64::NAN; rows];
+        let mut whitened = vec![Vector3::zeros(); rows];
+        spread
+            .par_chunks_mut(ROWS_PER_TASK)
+            .zip(s.par_chunks_mut((ROWS_PER_TASK * width).max(1)))
+            .zip(factors.par_chunks_mut(ROWS_PER_TASK))
+            .zip(normalised.par_chunks_mut(ROWS_PER_TASK))
+            .zip(whitened.par_chunks_mut(ROWS_PER_TASK))
+            .enumerate()
+            .for_each(
+                |(block, ((((spread, unabsorbed), factors), normalised), whitened))| {
+                    let first = block * ROWS_PER_TASK;
+                    for (j, out) in unabsorbed.chunks_exact_mut(width.max(1)).enumerate() {
+                        let k = first + j;
+                        if !poses[k].x.is_finite() {
+                            continue;
+                        }
+                        // S_k - G_k A with G_k A = -[p]x A_rotation + A_translation.
+                        let p = arm(k);
+                        let (o0, rest) = out.split_at_mut(n);
+                        let (o1, o2) = rest.split_at_mut(n);
+                        for (i, ((o0, o1), o2)) in o0.iter_mut().zip(o1).zip(o2).enumerate() {
+                            let (a0, a1, a2) = (absorbed[i], absorbed[n + i], absorbed[2 * n + i]);
+                            let (a3, a4, a5) = (
+                                absorbed[3 * n + i],
+                                absorbed[4 * n + i],
+                                absorbed[5 * n + i],
+                            );
+                            *o0 -= p[2] * a1 - p[1] * a2 + a3;
+                            *o1 -= p[0] * a2 - p[2] * a0 + a4;
+                            *o2 -= p[1] * a0 - p[0] * a1 + a5;
+                        }
+                    }
+                    // S~ C for the block's rows, then each row's S~ C S~^T.
+                    let block_rows = 3 * spread.len();
+                    let mut weighted = [0.0; 3 * ROWS_PER_TASK * EXTENDED_PARAMETER_COUNT];
+                    let weighted = &mut weighted[..block_rows * n];
+                    faer::linalg::matmul::matmul(
+                        MatMut::from_row_major_slice_mut(weighted, block_rows, n),
+                        Accum::Replace,
+                        MatRef::from_row_major_slice(unabsorbed, block_rows, n),
+                        covariance,
+                        1.0,
+                        Par::Seq,
+                    );
+                    for (j, to) in spread.iter_mut().enumerate() {
+                        let k = first + j;
+                        if !poses[k].x.is_finite() {
+                            continue;
+                        }
+                        let g = rigid(k);
+                        let u = &unabsorbed[j * width..(j + 1) * width];
+                        let w = &weighted[j * width..(j + 1) * width];
+                        let spread = Matrix3::from_fn(|a, b| {
+                            (0..n).map(|i| w[a * n + i] * u[b * n + i]).sum::<f64>()
+                        });
+                        let registration = g * normal_inverse * g.transpose();
+                        let sign = if in_registration[k] { -1.0 } else { 1.0 };
+                        *to = spread * self.residual_variance + registration * sign;
+                    }
+                    for (j, spread) in spread.iter().enumerate() {
+                        let e = offsets[first + j];
+                        if !(poses[first + j].x.is_finite() && e.iter().all(|v| v.is_finite())) {
+                            continue;
+                        }
+                        let Some(factor) = (Matrix3::identity() + spread).cholesky() else {
+                            continue;
+                        };
+                        normalised[j] = e.dot(&factor.solve(&e)).sqrt();
+                        let lower = factor.l();
+                        whitened[j] = lower.solve_lower_triangular(&e).unwrap_or_default();
+                        let motion = &mut unabsorbed[j * width..(j + 1) * width];
+                        let (m0, rest) = motion.split_at_mut(n);
+                        let (m1, m2) = rest.split_at_mut(n);
+                        for ((m0, m1), m2) in m0.iter_mut().zip(m1).zip(m2) {
+                            let y0 = *m0 / lower[(0, 0)];
+                            let y1 = (*m1 - lower[(1, 0)] * y0) / lower[(1, 1)];
+                            let y2 =
+                                (*m2 - lower[(2, 0)] * y0 - lower[(2, 1)] * y1) / lower[(2, 2)];
+                            (*m0, *m1, *m2) = (y0, y1, y2);
+                        }
+                        factors[j] = Some(factor);
+                    }
+                },
+            );
         Spreads {
-            spread,
-            unabsorbed,
-            sensitivity: s,
+            motions: s,
+            factors,
+            normalised,
+            whitened,
         }
     }
 }
 
-/// What [`Leverage::spreads`] found: per row the covariance of its offset (per unit noise
-/// variance), and, row after row (3 x n each, row-major), dp/dK at its pose and the part of it
-/// that the registration does not absorb (empty when the registration is degenerate).
+/// What [`Leverage::spreads`] found, per row: the Cholesky factor L of V = I + the
+/// covariance of its offset (per unit noise variance), its normalised offset |L^-1 e| and
+/// L^-1 e, where the row is judged and V has a factor (None, NaN and zero otherwise); and,
+/// row after row (3 x n each, row-major), the part S~ of dp/dK at its pose that the
+/// registration does not absorb, whitened (L^-1 S~) where the row has a factor (`motions`,
+/// empty when the registration is degenerate).
 struct Spreads {
-    spread: Vec<Matrix3<f64>>,
-    unabsorbed: Vec<f64>,
-    sensitivity: Vec<f64>,
+    motions: Vec<f64>,
+    factors: Vec<Option<nalgebra::Cholesky<f64, nalgebra::U3>>>,
+    normalised: Vec<f64>,
+    whitened: Vec<Vector3<f64>>,
 }
 
 /// The statistic of a shot with its own distances deleted from the fit, to first order: the
@@ -369,27 +483,33 @@ struct Deletion<'l, 'a> {
 
 impl Deletion<'_, '_> {
     /// Per row, the deleted statistic (NaN where it is not computed: rows out of `in_fit`,
-    /// in no distance or more than [`MAX_DELETED_PAIRS`], or whose deletion leaves the
-    /// geometry undetermined). `offsets` are the robot-frame offsets e_k, `factors` the
-    /// Cholesky factors of each row's I + spread.
+    /// in no distance or more than [`MAX_DELETED_PAIRS`], without a factor of V, or whose
+    /// deletion leaves the geometry undetermined).
     ///
-    /// The deleted geometries are found first, one per set of deleted distances (the two
-    /// shots of a disjoint pair share theirs); the offsets of every shot at every deleted
-    /// geometry are then one matrix product, whitened offsets' motions times the steps.
+    /// The deleted geometries are found one per set of deleted distances (the two shots of a
+    /// disjoint pair share theirs). With each offset and its motion with the geometry
+    /// whitened by [`Leverage::spreads`], the normalised offset at a deleted geometry is
+    /// |L^-1 e + L^-1 S~ dx|, and the offsets of every shot at a block of deleted geometries
+    /// one matrix product.
     fn statistics(
-        &self,
+        self,
         poses: &[Pose],
         model: &[[f64; 3]],
         points: &[[f64; 3]],
-        offsets: &[Vector3<f64>],
-        factors: &[Option<nalgebra::Cholesky<f64, nalgebra::U3>>],
         in_fit: &[bool],
     ) -> Vec<f64> {
         let rows = poses.len();
         let mut out = vec![f64::NAN; rows];
         let leverage = self.leverage;
         let n = leverage.columns.len();
-        if self.spreads.unabsorbed.is_empty() || leverage.pairs.is_empty() {
+        let width = 3 * n;
+        let Spreads {
+            motions,
+            factors,
+            whitened,
+            ..
+        } = self.spreads;
+        if motions.is_empty() || leverage.pairs.is_empty() {
             return out;
         }
         // The distances of each row, as far as MAX_DELETED_PAIRS (a row in more is not
@@ -406,8 +526,6 @@ impl Deletion<'_, '_> {
                 }
             }
         }
-        let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
-        let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
 
         // The deleted geometries, one for each run of shots deleting the same distances.
         let mut deleted_sets: Vec<&[usize]> = Vec::new();
@@ -426,186 +544,198 @@ impl Deletion<'_, '_> {
         if deleted_sets.is_empty() {
             return out;
         }
-        let deletions: Vec<Option<DeletedFit>> = deleted_sets
-            .par_iter()
-            .map(|deleted| self.deleted_fit(deleted, model, points, &sensitivity))
-            .collect();
+        // The first row of each deletion's run of shots.
+        let mut set_start = vec![rows; deleted_sets.len() + 1];
+        for k in (0..rows).rev() {
+            if let Some(d) = deletion_of[k] {
+                set_start[d] = k;
+            }
+        }
 
-        // Each offset and its motion with the geometry, whitened by its covariance once
-        // (L^-1 e and L^-1 S~ with V = L L^T): the normalised offset at a deleted geometry is
-        // then |L^-1 e + L^-1 S~ dx|.
         let fit: Vec<usize> = (0..rows)
             .filter(|&k| in_fit[k] && factors[k].is_some())
             .collect();
-        let mut whitened = vec![Vector3::zeros(); fit.len()];
-        let mut whitened_motion = vec![0.0; fit.len() * 3 * n];
-        for (j, &l) in fit.iter().enumerate() {
-            let Some(f) = factors[l].as_ref() else {
-                continue;
-            };
-            let lower = f.l();
-            whitened[j] = lower
-                .solve_lower_triangular(&offsets[l])
-                .unwrap_or_default();
-            let motion = unabsorbed(l);
-            let to = &mut whitened_motion[j * 3 * n..(j + 1) * 3 * n];
-            for i in 0..n {
-                let y0 = motion[i] / lower[(0, 0)];
-                let y1 = (motion[n + i] - lower[(1, 0)] * y0) / lower[(1, 1)];
-                let y2 =
-                    (motion[2 * n + i] - lower[(2, 0)] * y0 - lower[(2, 1)] * y1) / lower[(2, 2)];
-                to[i] = y0;
-                to[n + i] = y1;
-                to[2 * n + i] = y2;
+        let motion = |k: usize| &motions[k * width..(k + 1) * width];
+        // The rate u^T S~_k of a distance's end k along the unit vector u, from the whitened
+        // row: u^T L (L^-1 S~) = (L^T u)^T (L^-1 S~).
+        let rate = |k: usize, u: Vector3<f64>, out: &mut [f64]| {
+            let along = factors[k].as_ref().map_or(u, |f| f.l().transpose() * u);
+            let m = motion(k);
+            let (m0, rest) = m.split_at(n);
+            let (m1, m2) = rest.split_at(n);
+            for (((to, m0), m1), m2) in out.iter_mut().zip(m0).zip(m1).zip(m2) {
+                *to = along[0] * m0 + along[1] * m1 + along[2] * m2;
             }
-        }
-        // (A deletion that leaves the geometry undetermined has no step: zeros, never used.)
-        let mut steps = vec![0.0; deletions.len() * n];
-        for (to, deletion) in steps.chunks_exact_mut(n.max(1)).zip(&deletions) {
-            if let Some(deletion) = deletion {
-                to.copy_from_slice(&deletion.step[..n]);
-            }
-        }
-        // Row d: the whitened motions of every shot in the fit at deleted geometry d.
-        let mut motion_by_deletion = vec![0.0; deletions.len() * fit.len() * 3];
-        product_in_row_tasks(
-            &mut motion_by_deletion,
-            &steps,
-            MatRef::from_row_major_slice(&whitened_motion, fit.len() * 3, n).transpose(),
-            ROWS_PER_TASK,
-        );
-        // The noise again at each deleted geometry, from the offsets there of the shots
-        // outside the deleted distances.
-        let scales: Vec<Option<f64>> = deletions
-            .par_iter()
-            .zip(motion_by_deletion.par_chunks_exact((fit.len() * 3).max(1)))
-            .map_init(
-                || (vec![false; rows], vec![0.0; fit.len()]),
-                |(deleted_shot, moved), (deletion, motions)| {
-                    let deletion = deletion.as_ref()?;
+        };
+        let motions_transposed = MatRef::from_row_major_slice(motions, 3 * rows, n).transpose();
+
+        // One task per block of deletions: their deleted geometries, the whitened motions of
+        // every row at each of them (one product), the noise there from the offsets of the
+        // shots outside the deleted distances, and each of their shots as a prediction of
+        // the fit without its distances.
+        let judged: Vec<Vec<(usize, f64)>> = deleted_sets
+            .par_chunks(DELETIONS_PER_TASK)
+            .enumerate()
+            .map(|(block, sets)| {
+                let first = block * DELETIONS_PER_TASK;
+                let deletions: Vec<Option<DeletedFit>> = sets
+                    .iter()
+                    .map(|deleted| deleted_fit(leverage, &rate, deleted, model, points))
+                    .collect();
+                // (A deletion that leaves the geometry undetermined has no step: zeros,
+                // never used.)
+                let mut steps = vec![0.0; sets.len() * n];
+                for (to, deletion) in steps.chunks_exact_mut(n.max(1)).zip(&deletions) {
+                    if let Some(deletion) = deletion {
+                        to.copy_from_slice(&deletion.step[..n]);
+                    }
+                }
+                let mut moved_by_deletion = vec![0.0; sets.len() * 3 * rows];
+                faer::linalg::matmul::matmul(
+                    MatMut::from_row_major_slice_mut(&mut moved_by_deletion, sets.len(), 3 * rows),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(&steps, sets.len(), n),
+                    motions_transposed,
+                    1.0,
+                    Par::Seq,
+                );
+                let mut deleted_shot = vec![false; rows];
+                let mut moved = vec![0_u64; fit.len()];
+                let mut judged = Vec::new();
+                for (j, (deletion, motions)) in deletions
+                    .iter()
+                    .zip(moved_by_deletion.chunks_exact(3 * rows))
+                    .enumerate()
+                {
+                    let Some(deletion) = deletion.as_ref() else {
+                        continue;
+                    };
                     for &l in deletion.shots() {
                         deleted_shot[l] = true;
                     }
                     let mut count = 0;
-                    for ((&l, w), motion) in fit.iter().zip(&whitened).zip(motions.chunks_exact(3))
-                    {
+                    for &l in &fit {
                         if !deleted_shot[l] {
-                            moved[count] =
-                                Vector3::new(w[0] + motion[0], w[1] + motion[1], w[2] + motion[2])
-                                    .norm();
+                            let (w, m) = (whitened[l], &motions[3 * l..3 * l + 3]);
+                            let square =
+                                Vector3::new(w[0] + m[0], w[1] + m[1], w[2] + m[2]).norm_squared();
+                            moved[count] = square.to_bits();
                             count += 1;
                         }
                     }
                     for &l in deletion.shots() {
                         deleted_shot[l] = false;
                     }
-                    (count >= MIN_TESTED_SHOTS).then(|| robust_scale_in_place(&mut moved[..count]))
-                },
-            )
-            .collect();
-
-        // Each shot as a prediction of the fit without its distances.
-        out.par_iter_mut()
-            .enumerate()
-            .with_min_len(ROWS_PER_TASK)
-            .for_each(|(k, out)| {
-                let Some(d) = deletion_of[k] else {
-                    return;
-                };
-                let (Some(deletion), Some(scale)) = (deletions[d].as_ref(), scales[d]) else {
-                    return;
-                };
-                let e = moved_offset(offsets[k], unabsorbed(k), &deletion.step[..n]);
-                let u = unabsorbed(k);
-                // S~_k C J_D^T (3 x m), padded with zero columns to the factor's size.
-                let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
-                for a in 0..3 {
-                    for j in 0..deletion.count {
-                        through[(a, j)] = dot(&u[a * n..(a + 1) * n], &deletion.spread[j][..n]);
+                    if count < MIN_TESTED_SHOTS {
+                        continue;
+                    }
+                    let scale = robust_scale_of_squares(&mut moved[..count]);
+                    // Its shots, in whitened coordinates: with t = L^-1 S~_k C J_D^T, the
+                    // covariance L (I + c t F^-1 t^T) L^T (F the factor of I - J_D C J_D^T)
+                    // and the offset L (L^-1 e + L^-1 S~_k dx).
+                    let d = first + j;
+                    for k in set_start[d]..set_start[d + 1] {
+                        if deletion_of[k] != Some(d) || factors[k].is_none() {
+                            continue;
+                        }
+                        let m = motion(k);
+                        let e = moved_offset(whitened[k], m, &deletion.step[..n]);
+                        let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
+                        for a in 0..3 {
+                            for (c, spread) in deletion.spread.chunks_exact(n.max(1)).enumerate() {
+                                through[(a, c)] = dot(&m[a * n..(a + 1) * n], spread);
+                            }
+                        }
+                        let added = through * deletion.factor.solve(&through.transpose());
+                        let v = Matrix3::identity()
+                            + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
+                        if let Some(f) = v.cholesky() {
+                            judged.push((k, e.dot(&f.solve(&e)).sqrt() / scale));
+                        }
                     }
                 }
-                let added = through * deletion.factor.solve(&through.transpose());
-                let v = Matrix3::identity()
-                    + self.spreads.spread[k]
-                    + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
-                if let Some(f) = v.cholesky() {
-                    *out = e.dot(&f.solve(&e)).sqrt() / scale;
-                }
-            });
+                judged
+            })
+            .collect();
+        for (k, statistic) in judged.into_iter().flatten() {
+            out[k] = statistic;
+        }
         out
     }
+}
 
-    /// The fit without the distances `deleted` (indices into the pairs), to first order; None
-    /// when their rows carry almost all of the information in some direction.
-    fn deleted_fit<'s>(
-        &self,
-        deleted: &[usize],
-        model: &[[f64; 3]],
-        points: &[[f64; 3]],
-        sensitivity: &impl Fn(usize) -> &'s [f64],
-    ) -> Option<DeletedFit> {
-        let leverage = self.leverage;
-        let n = leverage.columns.len();
-        let m = deleted.len();
-        // The weighted rows and residuals of the deleted distances.
-        let mut rows_d = [[0.0; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS];
-        let mut residual_d = SVector::<f64, MAX_DELETED_PAIRS>::zeros();
-        let mut shots = [0; 2 * MAX_DELETED_PAIRS];
-        for (j, &i) in deleted.iter().enumerate() {
-            let (a, b) = leverage.pairs[i];
-            shots[2 * j] = a;
-            shots[2 * j + 1] = b;
-            let pa = Vector3::from(model[a]);
-            let pb = Vector3::from(model[b]);
-            let distance = (pa - pb).norm();
-            let measured = point_distance(points[a], points[b]);
-            if !(distance > 0.0) {
-                continue;
-            }
-            let u = (pa - pb) / distance;
-            let r = distance - measured;
-            let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
-            let (sa, sb) = (sensitivity(a), sensitivity(b));
-            for (c, to) in rows_d[j][..n].iter_mut().enumerate() {
-                let d = u[0] * (sa[c] - sb[c])
-                    + u[1] * (sa[n + c] - sb[n + c])
-                    + u[2] * (sa[2 * n + c] - sb[2 * n + c]);
-                *to = weight * d;
-            }
-            residual_d[j] = weight * r;
+/// The fit without the distances `deleted` (indices into the pairs), to first order, from
+/// the rows S~ of [`Leverage::spreads`] (`rate(k, u, out)` writes u^T S~_k, n entries); None
+/// when their rows carry almost all of the information in some direction.
+fn deleted_fit(
+    leverage: &Leverage<'_>,
+    rate: &impl Fn(usize, Vector3<f64>, &mut [f64]),
+    deleted: &[usize],
+    model: &[[f64; 3]],
+    points: &[[f64; 3]],
+) -> Option<DeletedFit> {
+    let n = leverage.columns.len();
+    let m = deleted.len();
+    let (mut ra, mut rb) = (
+        [0.0; EXTENDED_PARAMETER_COUNT],
+        [0.0; EXTENDED_PARAMETER_COUNT],
+    );
+    // The weighted rows and residuals of the deleted distances.
+    let mut rows_d = [[0.0; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS];
+    let mut residual_d = SVector::<f64, MAX_DELETED_PAIRS>::zeros();
+    let mut shots = [0; 2 * MAX_DELETED_PAIRS];
+    for (j, &i) in deleted.iter().enumerate() {
+        let (a, b) = leverage.pairs[i];
+        shots[2 * j] = a;
+        shots[2 * j + 1] = b;
+        let pa = Vector3::from(model[a]);
+        let pb = Vector3::from(model[b]);
+        let distance = (pa - pb).norm();
+        let measured = point_distance(points[a], points[b]);
+        if !(distance > 0.0) {
+            continue;
         }
-        // C J_D^T (column j for distance j), and the information I - J_D C J_D^T padded
-        // with the identity (its factor's leading block is that of the m x m matrix, and the
-        // padding solves to zero).
-        let mut spread = [[0.0; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS];
-        for (column, row_d) in spread.iter_mut().zip(&rows_d).take(m) {
-            for (r, to) in column[..n].iter_mut().enumerate() {
-                *to = dot(&leverage.covariance[r * n..(r + 1) * n], &row_d[..n]);
-            }
+        let u = (pa - pb) / distance;
+        let r = distance - measured;
+        let weight = leverage.loss.evaluate(r * r).first.max(0.0).sqrt();
+        rate(a, u, &mut ra[..n]);
+        rate(b, u, &mut rb[..n]);
+        for ((to, ra), rb) in rows_d[j][..n].iter_mut().zip(&ra).zip(&rb) {
+            *to = weight * (ra - rb);
         }
-        let mut information = SMatrix::<f64, MAX_DELETED_PAIRS, MAX_DELETED_PAIRS>::identity();
-        for a in 0..m {
-            for b in 0..m {
-                information[(a, b)] -= dot(&rows_d[a][..n], &spread[b][..n]);
-            }
-        }
-        let factor = information.cholesky()?;
-        if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
-            return None;
-        }
-        let solved = factor.solve(&residual_d);
-        let mut step = [0.0; EXTENDED_PARAMETER_COUNT];
-        for (r, to) in step[..n].iter_mut().enumerate() {
-            *to = (0..m).map(|j| spread[j][r] * solved[j]).sum();
-        }
-        Some(DeletedFit {
-            count: m,
-            shots,
-            step,
-            spread,
-            factor,
-        })
+        residual_d[j] = weight * r;
     }
+    // C J_D^T (column j for distance j), and the information I - J_D C J_D^T padded with
+    // the identity (its factor's leading block is that of the m x m matrix, and the padding
+    // solves to zero).
+    let mut spread = vec![0.0; m * n];
+    for (column, row_d) in spread.chunks_exact_mut(n.max(1)).zip(&rows_d) {
+        for (r, to) in column.iter_mut().enumerate() {
+            *to = dot(&leverage.covariance[r * n..(r + 1) * n], &row_d[..n]);
+        }
+    }
+    let mut information = SMatrix::<f64, MAX_DELETED_PAIRS, MAX_DELETED_PAIRS>::identity();
+    for a in 0..m {
+        for b in 0..m {
+            information[(a, b)] -= dot(&rows_d[a][..n], &spread[b * n..(b + 1) * n]);
+        }
+    }
+    let factor = information.cholesky()?;
+    if (0..m).any(|j| information[(j, j)] < MIN_DELETION_RESIDUAL_VARIANCE) {
+        return None;
+    }
+    let solved = factor.solve(&residual_d);
+    let mut step = [0.0; EXTENDED_PARAMETER_COUNT];
+    for (r, to) in step[..n].iter_mut().enumerate() {
+        *to = (0..m).map(|j| spread[j * n + r] * solved[j]).sum();
+    }
+    Some(DeletedFit {
+        count: m,
+        shots,
+        step,
+        spread,
+        factor,
+    })
 }
 
 /// The fit without some distances, to first order (see [`Deletion`]), over the n selected
@@ -616,8 +746,8 @@ struct DeletedFit {
     shots: [usize; 2 * MAX_DELETED_PAIRS],
     /// dx = C J_D^T (I - J_D C J_D^T)^-1 r_D.
     step: [f64; EXTENDED_PARAMETER_COUNT],
-    /// C J_D^T, column after column (columns past the deleted count are zero).
-    spread: [[f64; EXTENDED_PARAMETER_COUNT]; MAX_DELETED_PAIRS],
+    /// C J_D^T, column after column (n entries each, one per deleted distance).
+    spread: Vec<f64>,
     /// The Cholesky factor of I - J_D C J_D^T, padded with the identity.
     factor: nalgebra::Cholesky<f64, nalgebra::Const<MAX_DELETED_PAIRS>>,
 }
@@ -628,30 +758,14 @@ impl DeletedFit {
     }
 }
 
-/// `out = lhs rhs`, `out` and `lhs` row-major (`rhs.ncols()` and `rhs.nrows()` columns), in
-/// parallel tasks of `rows_per_task` rows of `out`. Each task is a sequential product of its
-/// rows, so the entries do not depend on the number of threads. The stacked products of the
-/// test are its largest sequential work otherwise (60 x 22 times 22 x 360 per evaluation with
-/// campaign_a's consecutive pairs).
-fn product_in_row_tasks(out: &mut [f64], lhs: &[f64], rhs: MatRef<'_, f64>, rows_per_task: usize) {
-    let (inner, columns) = (rhs.nrows(), rhs.ncols());
-    if inner == 0 || columns == 0 {
-        out.fill(0.0);
-        return;
-    }
-    out.par_chunks_mut(rows_per_task.max(1) * columns)
-        .zip(lhs.par_chunks(rows_per_task.max(1) * inner))
-        .for_each(|(out, lhs)| {
-            let rows = out.len() / columns;
-            faer::linalg::matmul::matmul(
-                MatMut::from_row_major_slice_mut(out, rows, columns),
-                Accum::Replace,
-                MatRef::from_row_major_slice(lhs, rows, inner),
-                rhs,
-                1.0,
-                Par::Seq,
-            );
-        });
+/// Whether `a` and `b` hold the same numbers, bit for bit.
+fn bits_equal(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+/// x, y, z and theta of a pose.
+fn pose_values(pose: &Pose) -> [f64; 4] {
+    [pose.x, pose.y, pose.z, pose.theta]
 }
 
 /// The sum of the products of `a` and `b`, in order.
@@ -751,30 +865,29 @@ fn evidence(
     // part the uncertainty of the geometry explains is discounted, at the poses where it is
     // large. The geometry error a bad shot causes lies in those same poorly determined
     // directions, so this also discounts what it does to the good shots.
-    let spreads = leverage.map(|l| l.spreads(poses, &model, &inliers));
-    let rows = poses.len();
-    let mut offsets = vec![Vector3::zeros(); rows];
-    let mut factors = vec![None; rows];
-    let normalised: Vec<f64> = (0..rows)
-        .map(|k| {
-            let Some(spreads) = spreads.as_ref().filter(|_| offset_mm[k].is_finite()) else {
-                return offset_mm[k];
-            };
-            let seen = transform.apply(model[k]);
-            let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
-            let e_robot = transform.rotation.transpose() * e;
-            offsets[k] = e_robot;
-            let v = Matrix3::identity() + spreads.spread[k];
-            match v.cholesky() {
-                Some(factor) => {
-                    let d = e_robot.dot(&factor.solve(&e_robot)).sqrt();
-                    factors[k] = Some(factor);
-                    d
+    let spreads = leverage.map(|l| {
+        let offsets: Vec<Vector3<f64>> = (0..poses.len())
+            .map(|k| {
+                if !offset_mm[k].is_finite() {
+                    return Vector3::repeat(f64::NAN);
                 }
-                None => offset_mm[k],
-            }
-        })
-        .collect();
+                let seen = transform.apply(model[k]);
+                let e = Vector3::from_fn(|c, _| seen[c] - points[k][c]);
+                transform.rotation.transpose() * e
+            })
+            .collect();
+        l.spreads(poses, &model, &inliers, &offsets)
+    });
+    // (A row whose V has no factor keeps its plain offset.)
+    let normalised: Vec<f64> = match spreads.as_ref() {
+        Some(spreads) => spreads
+            .normalised
+            .iter()
+            .zip(&offset_mm)
+            .map(|(&d, &plain)| if d.is_finite() { d } else { plain })
+            .collect(),
+        None => offset_mm.clone(),
+    };
     let in_scale: Vec<f64> = fit.iter().map(|&k| normalised[k]).collect();
     let scale_mm = if leverage.is_some() {
         robust_scale(&in_scale)
@@ -783,8 +896,7 @@ fn evidence(
     };
     let mut statistic: Vec<f64> = normalised.iter().map(|d| d / scale_mm).collect();
     if let (Some(leverage), Some(spreads)) = (leverage, spreads.as_ref()) {
-        let deleted = Deletion { leverage, spreads }
-            .statistics(poses, &model, points, &offsets, &factors, in_fit);
+        let deleted = Deletion { leverage, spreads }.statistics(poses, &model, points, in_fit);
         // A shot in few distances is judged as a prediction of the fit without them: the
         // externally studentised statistic, chi(3)-like on clean data like the other. After
         // a robust fit, which has already down-weighted a bad shot's distance instead of
@@ -817,6 +929,16 @@ fn robust_scale_in_place(offsets: &mut [f64]) -> f64 {
     let middle = offsets.len() / 2;
     let (_, median, _) = offsets.select_nth_unstable_by(middle, |a, b| a.abs().total_cmp(&b.abs()));
     (*median * *median / CHI_SQUARE_3_MEDIAN)
+        .sqrt()
+        .max(SCALE_FLOOR_MM)
+}
+
+/// [`robust_scale`] of offsets given by the bits of their squares, reordered in place: the
+/// bits of non-negative numbers sort as the numbers do, and faster.
+fn robust_scale_of_squares(square_bits: &mut [u64]) -> f64 {
+    let middle = square_bits.len() / 2;
+    let (_, median, _) = square_bits.select_nth_unstable(middle);
+    (f64::from_bits(*median) / CHI_SQUARE_3_MEDIAN)
         .sqrt()
         .max(SCALE_FLOOR_MM)
 }
@@ -934,6 +1056,7 @@ pub(crate) fn test_shots(
                     &first,
                     &left_out,
                     before_by_pair,
+                    true,
                 )?;
                 for (k, pose) in next.identification.poses.iter().enumerate() {
                     if pose.x.is_finite() {
@@ -985,6 +1108,7 @@ pub(crate) fn test_shots(
             &first,
             &left_out,
             before_by_pair,
+            true,
         )?;
         for (k, pose) in next.identification.poses.iter().enumerate() {
             if pose.x.is_finite() {
@@ -993,7 +1117,22 @@ pub(crate) fn test_shots(
         }
         resolved = Some(next);
     }
-    let mut current = resolved.unwrap_or(first);
+    // The last re-solve stopped at the loop's tolerance: to the job's from there. The shots
+    // were judged at its geometry, which this moves by a small part of a standard deviation.
+    let mut current = match (resolved, before_by_pair.as_ref()) {
+        (Some(last), Some(before_by_pair)) => resolve(
+            nominal,
+            campaign,
+            pairs,
+            options,
+            &last,
+            &first,
+            &left_out,
+            before_by_pair,
+            false,
+        )?,
+        (last, _) => last.unwrap_or(first),
+    };
     record(
         campaign,
         &mut current,
@@ -1216,7 +1355,18 @@ fn resolve(
     first: &Identified,
     left_out: &[bool],
     before_by_pair: &HashMap<(usize, usize), f64>,
+    intermediate: bool,
 ) -> Result<Identified, IdentifyError> {
+    let loose;
+    let options = if intermediate {
+        let mut changed = options.clone();
+        changed.solver.ftol = options.solver.ftol.max(INTERMEDIATE_TOLERANCE);
+        changed.solver.xtol = options.solver.xtol.max(INTERMEDIATE_TOLERANCE);
+        loose = changed;
+        &loose
+    } else {
+        options
+    };
     let poses = &current.identification.poses;
     let kept: Vec<usize> = (0..campaign.len())
         .filter(|&k| !left_out[k] && poses[k].x.is_finite())
@@ -1321,6 +1471,9 @@ fn lift(
         poses[k] = id.poses[j];
     }
     id.poses = poses;
+    if let Some(sensitivities) = id.point_sensitivities.as_mut() {
+        sensitivities.renumber(kept);
+    }
     for pair in &mut id.pairs {
         *pair = (kept[pair.0], kept[pair.1]);
     }
@@ -1361,7 +1514,17 @@ mod tests {
     use super::*;
     use nalgebra::DMatrix;
 
-    /// The row-by-row form of [`Leverage::spreads`], as it was first written.
+    /// What the row-by-row form of [`Leverage::spreads`] finds: per row the covariance of its
+    /// offset (per unit noise variance), and, row after row (3 x n each, row-major), S~ and
+    /// dp/dK at its pose.
+    struct ReferenceSpreads {
+        spread: Vec<Matrix3<f64>>,
+        unabsorbed: Vec<f64>,
+        sensitivity: Vec<f64>,
+    }
+
+    /// The row-by-row forms of [`Leverage::spreads`] and [`Deletion::statistics`], as they
+    /// were first written.
     impl Leverage<'_> {
         /// Per row, the covariance (per unit noise variance, robot frame) of the offset the
         /// registered model point shows from the uncertainty of the estimates and of the
@@ -1373,7 +1536,7 @@ mod tests {
         /// others). Without the projection the geometry directions that move every point
         /// rigidly, which distances cannot see and the registration takes out anyway, would
         /// count as uncertainty of every offset and inflate the statistic's denominator.
-        fn reference_spreads(&self, poses: &[Pose], inliers: &[usize]) -> Spreads {
+        fn reference_spreads(&self, poses: &[Pose], inliers: &[usize]) -> ReferenceSpreads {
             let n = self.columns.len();
             let rows = poses.len();
             let mut s = vec![0.0; rows * 3 * n];
@@ -1403,7 +1566,7 @@ mod tests {
                 coupling += g.transpose() * sk;
             }
             let Some(normal_inverse) = normal.try_inverse() else {
-                return Spreads {
+                return ReferenceSpreads {
                     spread: vec![Matrix3::zeros(); rows],
                     unabsorbed: Vec::new(),
                     sensitivity: s,
@@ -1436,22 +1599,20 @@ mod tests {
                         + registration * sign
                 })
                 .collect();
-            Spreads {
+            ReferenceSpreads {
                 spread,
                 unabsorbed: unabsorbed_all,
                 sensitivity: s,
             }
         }
-    }
 
-    /// The row-by-row form of [`Deletion::statistics`], as it was first written.
-    impl Deletion<'_, '_> {
         /// Per row, the deleted statistic (NaN where it is not computed: rows out of `in_fit`,
         /// in no distance or more than [`MAX_DELETED_PAIRS`], or whose deletion leaves the
         /// geometry undetermined). `offsets` are the robot-frame offsets e_k, `factors` the
         /// Cholesky factors of each row's I + spread.
         fn reference_statistics(
             &self,
+            reference: &ReferenceSpreads,
             poses: &[Pose],
             points: &[[f64; 3]],
             offsets: &[Vector3<f64>],
@@ -1460,9 +1621,9 @@ mod tests {
         ) -> Vec<f64> {
             let rows = poses.len();
             let mut out = vec![f64::NAN; rows];
-            let leverage = self.leverage;
+            let leverage = self;
             let n = leverage.columns.len();
-            if self.spreads.unabsorbed.is_empty() || leverage.pairs.is_empty() {
+            if reference.unabsorbed.is_empty() || leverage.pairs.is_empty() {
                 return out;
             }
             let mut pairs_of: Vec<Vec<usize>> = vec![Vec::new(); rows];
@@ -1473,8 +1634,8 @@ mod tests {
                 }
             }
             let covariance = DMatrix::from_row_slice(n, n, &leverage.covariance);
-            let unabsorbed = |k: usize| &self.spreads.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
-            let sensitivity = |k: usize| &self.spreads.sensitivity[k * 3 * n..(k + 1) * 3 * n];
+            let unabsorbed = |k: usize| &reference.unabsorbed[k * 3 * n..(k + 1) * 3 * n];
+            let sensitivity = |k: usize| &reference.sensitivity[k * 3 * n..(k + 1) * 3 * n];
             let fit: Vec<usize> = (0..rows)
                 .filter(|&k| in_fit[k] && factors[k].is_some())
                 .collect();
@@ -1574,7 +1735,7 @@ mod tests {
                 let through = &s_k * &spread_d; // 3 x m
                 let added = &through * factor.solve(&through.transpose());
                 let v = Matrix3::identity()
-                    + self.spreads.spread[k]
+                    + reference.spread[k]
                     + Matrix3::from_fn(|a, b| added[(a, b)]) * leverage.residual_variance;
                 if let Some(f) = v.cholesky() {
                     out[k] = e.dot(&f.solve(&e)).sqrt() / scale;
@@ -1675,7 +1836,6 @@ mod tests {
             in_fit[30] = false;
             let inliers: Vec<usize> = (0..rows).filter(|&k| k != 30 && k != 61).collect();
             let model: Vec<[f64; 3]> = poses.iter().map(Pose::position).collect();
-            let stacked = leverage.spreads(poses, &model, &inliers);
             let reference = leverage.reference_spreads(poses, &inliers);
             let close = |a: f64, b: f64, what: &str| {
                 assert!(
@@ -1683,21 +1843,6 @@ mod tests {
                     "{what}: {a} against {b} ({selection:?}, {loss:?})"
                 );
             };
-            for k in 0..rows {
-                for a in 0..3 {
-                    for b in 0..3 {
-                        close(
-                            stacked.spread[k][(a, b)],
-                            reference.spread[k][(a, b)],
-                            "spread",
-                        );
-                    }
-                }
-            }
-            for (a, b) in stacked.unabsorbed.iter().zip(&reference.unabsorbed) {
-                close(*a, *b, "unabsorbed");
-            }
-            assert_eq!(stacked.unabsorbed.len(), reference.unabsorbed.len());
             let frame = register_points(
                 &inliers
                     .iter()
@@ -1717,28 +1862,62 @@ mod tests {
                         * Vector3::from_fn(|c, _| seen[c] - campaign.points()[k][c])
                 })
                 .collect();
+            let stacked = leverage.spreads(poses, &model, &inliers, &offsets);
             let factors: Vec<_> = (0..rows)
                 .map(|k| (Matrix3::identity() + reference.spread[k]).cholesky())
                 .collect();
-            let deletion = Deletion {
+            let n = leverage.columns.len();
+            assert_eq!(stacked.motions.len(), reference.unabsorbed.len());
+            for k in 0..rows {
+                let (Some(fast), Some(slow)) = (&stacked.factors[k], &factors[k]) else {
+                    panic!("row {k} has no factor ({selection:?}, {loss:?})");
+                };
+                // V = L L^T, the offset against it, and L^-1 S~.
+                let (v, v_reference) = (
+                    fast.l() * fast.l().transpose(),
+                    slow.l() * slow.l().transpose(),
+                );
+                for a in 0..3 {
+                    for b in 0..3 {
+                        close(v[(a, b)], v_reference[(a, b)], "spread");
+                    }
+                }
+                let e = offsets[k];
+                close(
+                    stacked.normalised[k],
+                    e.dot(&slow.solve(&e)).sqrt(),
+                    "normalised offset",
+                );
+                let s_k = DMatrix::from_row_slice(
+                    3,
+                    n,
+                    &reference.unabsorbed[k * 3 * n..(k + 1) * 3 * n],
+                );
+                let lower = DMatrix::from_fn(3, 3, |a, b| slow.l()[(a, b)]);
+                let whitened = lower.solve_lower_triangular(&s_k).expect("triangular");
+                for a in 0..3 {
+                    for i in 0..n {
+                        close(
+                            stacked.motions[k * 3 * n + a * n + i],
+                            whitened[(a, i)],
+                            "whitened motion",
+                        );
+                    }
+                }
+            }
+            let slow = leverage.reference_statistics(
+                &reference,
+                poses,
+                campaign.points(),
+                &offsets,
+                &factors,
+                &in_fit,
+            );
+            let fast = Deletion {
                 leverage: &leverage,
-                spreads: &reference,
-            };
-            let fast = deletion.statistics(
-                poses,
-                &model,
-                campaign.points(),
-                &offsets,
-                &factors,
-                &in_fit,
-            );
-            let slow = deletion.reference_statistics(
-                poses,
-                campaign.points(),
-                &offsets,
-                &factors,
-                &in_fit,
-            );
+                spreads: &stacked,
+            }
+            .statistics(poses, &model, campaign.points(), &in_fit);
             let mut computed = 0;
             for (k, (a, b)) in fast.iter().zip(&slow).enumerate() {
                 assert_eq!(a.is_finite(), b.is_finite(), "row {k}: {a} against {b}");
@@ -1756,6 +1935,47 @@ mod tests {
                 }
                 _ => assert_eq!(computed, 0),
             }
+        }
+    }
+
+    /// The leverage takes dp/dK from the solve where it left them: they are those it would
+    /// compute, and a row whose pose is not the solve's is computed.
+    #[test]
+    fn sensitivities_left_by_the_solve_are_those_of_its_poses() {
+        for selection in [crate::PairSelection::Consecutive, crate::PairSelection::All] {
+            let (campaign, _, first, options) =
+                identified_campaign_a(selection.clone(), Loss::Squared);
+            let poses = &first.identification.poses;
+            let of = || {
+                Leverage::of(
+                    &first,
+                    campaign.joints(),
+                    options.formulation,
+                    options.solver.loss,
+                )
+                .expect("leverage")
+            };
+            let (cached, mut computed) = (of(), of());
+            computed.solved = None;
+            let n = cached.columns.len();
+            let (mut a, mut b) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
+            for (k, pose) in poses.iter().enumerate() {
+                assert!(
+                    cached.solved_entry(k, pose).is_some(),
+                    "row {k} ({selection:?})"
+                );
+                cached.sensitivity_into(k, pose, &mut a);
+                computed.sensitivity_into(k, pose, &mut b);
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(
+                        (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                        "row {k}: {x} against {y}"
+                    );
+                }
+            }
+            // Another pose of row 0 is not the solve's.
+            let moved = Pose::new(poses[0].x + 0.5, poses[0].y, poses[0].z, poses[0].theta);
+            assert!(cached.solved_entry(0, &moved).is_none());
         }
     }
 
@@ -1878,6 +2098,60 @@ mod tests {
             evidence(&points, &poses, None, &vec![true; poses.len()], None).expect("enough shots");
         assert_eq!(ev.scale_mm, SCALE_FLOOR_MM);
         assert!(ev.statistic.iter().all(|&t| t < 1e-3), "{:?}", ev.statistic);
+    }
+
+    /// The loop judges the shots at re-solves stopped at [`INTERMEDIATE_TOLERANCE`] and the
+    /// result is solved again to the job's tolerances: judged again at the final geometry,
+    /// the same shots fail and the statistics differ by little.
+    #[test]
+    fn shots_judged_in_the_loop_are_judged_alike_at_the_final_geometry() {
+        for selection in [crate::PairSelection::Consecutive, crate::PairSelection::All] {
+            let (campaign, pairs, first, options) =
+                identified_campaign_a(selection.clone(), Loss::Squared);
+            let rows = campaign.len();
+            let nominal = first.identification.nominal;
+            let first_poses = first.identification.poses.clone();
+            let result = test_shots(&nominal, &campaign, &pairs, &options, first).expect("tested");
+            let id = &result.identification;
+            assert!(id.report.termination.converged(), "{selection:?}");
+            let mut excluded: Vec<usize> = id
+                .outliers
+                .iter()
+                .filter(|o| o.action == OutlierAction::Excluded)
+                .map(|o| o.index)
+                .collect();
+            excluded.sort_unstable();
+            assert_eq!(excluded, [7, 30, 61], "{selection:?}");
+            let recorded = id.shot_test.as_ref().expect("the test is recorded");
+            let left_out: Vec<bool> = (0..rows).map(|k| excluded.contains(&k)).collect();
+            let in_fit: Vec<bool> = (0..rows)
+                .map(|k| !left_out[k] && id.poses[k].x.is_finite())
+                .collect();
+            let judged = judged_poses(&campaign, &result, &left_out, &first_poses);
+            let leverage = Leverage::of(
+                &result,
+                campaign.joints(),
+                options.formulation,
+                options.solver.loss,
+            );
+            let again = evidence(campaign.points(), &judged, None, &in_fit, leverage.as_ref())
+                .expect("evidence at the final geometry");
+            let mut worst: f64 = 0.0;
+            for k in 0..rows {
+                let (a, b) = (again.statistic[k], recorded.statistic[k]);
+                assert_eq!(a.is_finite(), b.is_finite(), "row {k}");
+                if a.is_finite() {
+                    worst = worst.max((a - b).abs());
+                    assert_eq!(
+                        a > recorded.threshold,
+                        b > recorded.threshold,
+                        "row {k}: {a} at the final geometry, {b} in the loop"
+                    );
+                }
+            }
+            println!("{selection:?}: statistics moved by at most {worst:.2e}");
+            assert!(worst <= 1e-3, "{selection:?}: {worst}");
+        }
     }
 
     #[test]

@@ -129,6 +129,7 @@ fn identify_positions_in_pool(
         uncertainty,
         report: result.report,
         poses,
+        point_sensitivities: None,
     };
     let identification = Identification::new(
         &before,

@@ -6,6 +6,7 @@ use par4_model::{Geometry, Joints, ModelError, Pose};
 use rayon::prelude::*;
 
 use crate::analysis::{Identifiability, Uncertainty};
+use crate::problem::tracking::PointSensitivities;
 use crate::solver::{LmReport, Termination};
 use crate::{IdentifyError, ParameterSelection, RigidTransform};
 
@@ -165,6 +166,10 @@ pub struct Identification {
     pub outliers: Vec<Outlier>,
     /// The outlier test at the result, when it was run.
     pub shot_test: Option<ShotTest>,
+    /// dp/dK at `poses`, when the solve that found them left them (the dense distance
+    /// formulation on the paper's path): the outlier test takes them instead of computing
+    /// them again.
+    pub(crate) point_sensitivities: Option<PointSensitivities>,
 }
 
 /// What was done with a shot that failed the outlier test.
@@ -216,6 +221,7 @@ pub(crate) struct Solution {
     pub(crate) uncertainty: Uncertainty,
     pub(crate) report: LmReport,
     pub(crate) poses: Vec<Pose>,
+    pub(crate) point_sensitivities: Option<PointSensitivities>,
 }
 
 /// The state at the nominal geometry that an identification starts from.
@@ -250,6 +256,7 @@ impl Identification {
             uncertainty: solution.uncertainty,
             report: solution.report,
             poses: solution.poses,
+            point_sensitivities: solution.point_sensitivities,
             restart: None,
             inverse_stage: None,
             excluded: Vec::new(),

@@ -6,7 +6,7 @@ use par4_model::{EXTENDED_PARAMETER_COUNT, Geometry, Joints, Pose};
 
 use super::measured_distances;
 use super::point_noise::{PointNoise, distance_point_noise};
-use super::tracking::ModeTracker;
+use super::tracking::{ModeTracker, PointSensitivities};
 use crate::campaign::point_distance;
 use crate::selection::SELECTABLE_PARAMETER_COUNT;
 use crate::solver::{EvaluationFailed, LeastSquaresProblem};
@@ -126,6 +126,17 @@ impl<'a> DistanceProblem<'a> {
     /// The row and cause of the last evaluation that failed.
     pub fn last_failure(&self) -> Option<&(usize, RowFailure)> {
         self.tracker.last_failure()
+    }
+
+    /// The point sensitivities of the last Jacobian, taken out of the problem (see
+    /// [`ModeTracker::take_point_sensitivities`]); `geometry` is the geometry of its unknowns.
+    pub(crate) fn take_point_sensitivities(
+        &mut self,
+        geometry: &Geometry,
+    ) -> Option<PointSensitivities> {
+        self.jacobian_memo.valid = false;
+        self.tracker
+            .take_point_sensitivities(geometry.to_extended_vector())
     }
 
     /// [`Self::point_noise`] from `jacobian`, this problem's (uncorrected) Jacobian at the

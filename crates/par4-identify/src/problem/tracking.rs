@@ -269,6 +269,8 @@ impl ModeTracker {
         }
         let model = self.trial_kinematics.ok_or(EvaluationFailed)?;
         let n = selection.len();
+        // (Empty once taken out by `take_point_sensitivities`.)
+        self.sensitivities.resize(joints.len() * 4 * n, 0.0);
         let extended = selection.is_extended();
         let poses = &self.accepted_poses;
         // The paper's selections take dx/dK over K's 29 columns only, as before the extension;
@@ -319,6 +321,67 @@ impl ModeTracker {
     pub(crate) fn sensitivity(&self, i: usize) -> &[f64] {
         let n4 = 4 * self.accepted_x.len();
         &self.sensitivities[i * n4..(i + 1) * n4]
+    }
+
+    /// The sensitivities of the accepted iterate, taken out of the tracker (which needs them
+    /// again only after another `accept`), with the poses they belong to; `geometry` is the
+    /// extended vector of the accepted iterate. None on the plate's path, whose rows are the
+    /// reflector's derivatives rather than those of the pose.
+    pub(crate) fn take_point_sensitivities(
+        &mut self,
+        geometry: [f64; EXTENDED_PARAMETER_COUNT],
+    ) -> Option<PointSensitivities> {
+        if self.plate.is_some() || !self.has_sensitivities {
+            return None;
+        }
+        self.has_sensitivities = false;
+        Some(PointSensitivities {
+            geometry,
+            poses: self.accepted_poses.clone(),
+            rows: (0..self.accepted_poses.len()).collect(),
+            values: std::mem::take(&mut self.sensitivities),
+            columns: self.accepted_x.len(),
+        })
+    }
+}
+
+/// dp/dK of every pose of a solution over the selected parameters, as the mode tracker last
+/// computed them, kept for the outlier test, which needs the same derivatives at the same
+/// geometry and poses.
+#[derive(Clone)]
+pub(crate) struct PointSensitivities {
+    /// The extended vector of the geometry they were taken at.
+    pub(crate) geometry: [f64; EXTENDED_PARAMETER_COUNT],
+    /// The pose of each entry, and its row in the campaign.
+    pub(crate) poses: Vec<Pose>,
+    pub(crate) rows: Vec<usize>,
+    /// Per entry, the rows x, y, z, theta of `columns` derivatives each.
+    values: Vec<f64>,
+    pub(crate) columns: usize,
+}
+
+impl PointSensitivities {
+    /// Entry i's derivatives of the position (rows x, y, z of `columns` entries).
+    pub(crate) fn position(&self, i: usize) -> &[f64] {
+        let n = self.columns;
+        &self.values[4 * n * i..4 * n * i + 3 * n]
+    }
+
+    /// Entry j moves to row `rows[j]`: a solve over a part of the campaign brought back to
+    /// the campaign's row numbers.
+    pub(crate) fn renumber(&mut self, rows: &[usize]) {
+        for row in &mut self.rows {
+            *row = rows[*row];
+        }
+    }
+}
+
+impl std::fmt::Debug for PointSensitivities {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PointSensitivities")
+            .field("poses", &self.poses.len())
+            .field("columns", &self.columns)
+            .finish_non_exhaustive()
     }
 }
 
