@@ -242,13 +242,18 @@ fn check_not_collinear(
         .iter()
         .map(|p| Vector3::from(*p) - centroid)
         .collect();
-    let far = centred
-        .iter()
-        .copied()
-        .max_by(|a, b| a.norm().total_cmp(&b.norm()))
-        .unwrap_or_else(Vector3::zeros);
+    // The farthest point by its squared length (a plain comparison: a total order per
+    // comparison made a dependency chain that cost half of a registration).
+    let (mut far, mut far_squared, mut finite) = (Vector3::zeros(), 0.0, true);
+    for c in &centred {
+        let squared = c.norm_squared();
+        finite &= squared.is_finite();
+        if squared > far_squared {
+            (far, far_squared) = (*c, squared);
+        }
+    }
     let extent = far.norm();
-    if !extent.is_finite() {
+    if !(finite && extent.is_finite()) {
         return Err(IdentifyError::Registration(RegistrationFailure::Overflow {
             set,
         }));
@@ -257,8 +262,9 @@ fn check_not_collinear(
         let axis = far / extent;
         centred
             .iter()
-            .map(|c| (c - axis * c.dot(&axis)).norm())
+            .map(|c| (c - axis * c.dot(&axis)).norm_squared())
             .fold(0.0, f64::max)
+            .sqrt()
     } else {
         0.0
     };

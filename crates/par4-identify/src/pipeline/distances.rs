@@ -91,16 +91,23 @@ fn identify_distances_in_pool(
 /// The distance solve alone from `start`, whose poses of the campaign's rows are `poses`,
 /// judged against the state `before`: the re-solve of the outlier test after it leaves a
 /// shot out (no first stage, no second route: the start is the previous solution).
+/// `sensitivities`, when given, are the derivatives of `poses` at `start` (rows x, y, z,
+/// theta of the selected columns per row), which the dense solve then starts from instead
+/// of evaluating its start again.
 pub(crate) fn resolve_distances(
     start: &Geometry,
     poses: Vec<Pose>,
+    sensitivities: Option<Vec<f64>>,
     before: &Before,
     campaign: &Campaign,
     pairs: &[(usize, usize)],
     options: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
-    Engine::new(start, campaign, poses, pairs, options)
-        .solve(start, before, campaign, pairs, options)
+    let mut engine = Engine::new(start, campaign, poses, pairs, options);
+    if let (Engine::Dense { problem, .. }, Some(sensitivities)) = (&mut engine, sensitivities) {
+        problem.warm(&options.selection.extract(start), sensitivities);
+    }
+    engine.solve(start, before, campaign, pairs, options)
 }
 
 /// The distance problem, dense or streamed: the one place where the two are told apart.

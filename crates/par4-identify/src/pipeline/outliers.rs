@@ -402,9 +402,7 @@ impl<'a> Leverage<'a> {
                         let g = rigid(k);
                         let u = &unabsorbed[j * width..(j + 1) * width];
                         let w = &weighted[j * width..(j + 1) * width];
-                        let spread = Matrix3::from_fn(|a, b| {
-                            (0..n).map(|i| w[a * n + i] * u[b * n + i]).sum::<f64>()
-                        });
+                        let spread = Matrix3::from(products_3x3(w, u, n));
                         let registration = g * normal_inverse * g.transpose();
                         let sign = if in_registration[k] { -1.0 } else { 1.0 };
                         *to = spread * self.residual_variance + registration * sign;
@@ -641,9 +639,10 @@ impl Deletion<'_, '_> {
                         let m = motion(k);
                         let e = moved_offset(whitened[k], m, &deletion.step[..n]);
                         let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
-                        for a in 0..3 {
-                            for (c, spread) in deletion.spread.chunks_exact(n.max(1)).enumerate() {
-                                through[(a, c)] = dot(&m[a * n..(a + 1) * n], spread);
+                        for (c, spread) in deletion.spread.chunks_exact(n.max(1)).enumerate() {
+                            let column = row_products(m, spread);
+                            for a in 0..3 {
+                                through[(a, c)] = column[a];
                             }
                         }
                         let added = through * deletion.factor.solve(&through.transpose());
@@ -710,8 +709,15 @@ fn deleted_fit(
     // solves to zero).
     let mut spread = vec![0.0; m * n];
     for (column, row_d) in spread.chunks_exact_mut(n.max(1)).zip(&rows_d) {
-        for (r, to) in column.iter_mut().enumerate() {
-            *to = dot(&leverage.covariance[r * n..(r + 1) * n], &row_d[..n]);
+        // C J_D^T a term at a time over the columns of C, each entry summed in the order of
+        // its own dot product: n independent sums instead of one chain of n^2 additions.
+        for (i, &x) in row_d[..n].iter().enumerate() {
+            for (to, c) in column
+                .iter_mut()
+                .zip(leverage.covariance[i..].iter().step_by(n))
+            {
+                *to += c * x;
+            }
         }
     }
     let mut information = SMatrix::<f64, MAX_DELETED_PAIRS, MAX_DELETED_PAIRS>::identity();
@@ -775,8 +781,44 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// The robot-frame offset e + S~ dx of a shot whose model point moves with the geometry.
 fn moved_offset(e: Vector3<f64>, unabsorbed: &[f64], dx: &[f64]) -> Vector3<f64> {
-    let n = dx.len();
-    Vector3::from_fn(|a, _| e[a] + dot(&unabsorbed[a * n..(a + 1) * n], dx))
+    let motion = row_products(unabsorbed, dx);
+    Vector3::new(e[0] + motion[0], e[1] + motion[1], e[2] + motion[2])
+}
+
+/// The dot products of the three rows of `rows` (3 x n, row-major) with `v` (n), summed
+/// side by side: each in the order of [`dot`], without one chain of additions after the
+/// other.
+fn row_products(rows: &[f64], v: &[f64]) -> [f64; 3] {
+    let n = v.len();
+    let (r0, rest) = rows[..3 * n].split_at(n);
+    let (r1, r2) = rest.split_at(n);
+    let mut sums = [0.0; 3];
+    for (((x, a), b), c) in v.iter().zip(r0).zip(r1).zip(r2) {
+        sums[0] += a * x;
+        sums[1] += b * x;
+        sums[2] += c * x;
+    }
+    sums
+}
+
+/// `a b^T` of two 3 x n row-major blocks, the nine sums side by side.
+fn products_3x3(a: &[f64], b: &[f64], n: usize) -> [[f64; 3]; 3] {
+    let mut sums = [[0.0; 3]; 3];
+    for i in 0..n {
+        let (bx, by, bz) = (b[i], b[n + i], b[2 * n + i]);
+        for (r, row) in sums.iter_mut().enumerate() {
+            let x = a[r * n + i];
+            row[0] += x * bx;
+            row[1] += x * by;
+            row[2] += x * bz;
+        }
+    }
+    // (Rows of the array are columns of nalgebra's matrix.)
+    [
+        [sums[0][0], sums[1][0], sums[2][0]],
+        [sums[0][1], sums[1][1], sums[2][1]],
+        [sums[0][2], sums[1][2], sums[2][2]],
+    ]
 }
 
 /// The measured point of each pose: B'_0 of the pose with perfect parallelograms, the
@@ -1409,6 +1451,7 @@ fn resolve(
                 identification: resolve_distances(
                     start,
                     start_poses,
+                    kept_sensitivities(current, &kept),
                     &before,
                     &sub.campaign,
                     &sub.pairs,
@@ -1451,6 +1494,31 @@ fn resolve(
         first,
         before_by_pair,
     ))
+}
+
+/// The derivatives (rows x, y, z, theta) that the solve of `current` left for the poses of
+/// the rows `kept`, in that order; None unless it left them for every one at its geometry.
+fn kept_sensitivities(current: &Identified, kept: &[usize]) -> Option<Vec<f64>> {
+    let id = &current.identification;
+    let solved = id.point_sensitivities.as_ref()?;
+    if !bits_equal(&solved.geometry, &id.geometry.to_extended_vector()) {
+        return None;
+    }
+    let mut entry = vec![None; id.poses.len()];
+    for (i, &row) in solved.rows.iter().enumerate() {
+        if let Some(to) = entry.get_mut(row) {
+            *to = Some(i);
+        }
+    }
+    let mut out = Vec::with_capacity(kept.len() * 4 * solved.columns);
+    for &k in kept {
+        let i = (*entry.get(k)?)?;
+        if !bits_equal(&pose_values(&solved.poses[i]), &pose_values(&id.poses[k])) {
+            return None;
+        }
+        out.extend_from_slice(solved.state(i));
+    }
+    Some(out)
 }
 
 /// A result over the rows `kept` of the campaign, in the campaign's row numbers, with the

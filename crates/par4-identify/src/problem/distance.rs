@@ -128,6 +128,23 @@ impl<'a> DistanceProblem<'a> {
         self.tracker.last_failure()
     }
 
+    /// Starts the problem at `x`, the unknowns of the geometry it was built at, whose start
+    /// poses are the solution there and `sensitivities` their derivatives (see
+    /// [`ModeTracker::warm`]): the solver's first residuals and Jacobian at `x` are formed
+    /// from them, with no FKM and no sensitivity computed. False (and nothing changed) when
+    /// the tracker refuses them.
+    pub(crate) fn warm(&mut self, x: &[f64], sensitivities: Vec<f64>) -> bool {
+        if !self.tracker.warm(x, sensitivities) {
+            return false;
+        }
+        let points = &self.tracker.accepted_points;
+        for (k, &(a, b)) in self.pairs.iter().enumerate() {
+            self.residual_memo.value[k] = point_distance(points[a], points[b]) - self.measured[k];
+        }
+        self.residual_memo.store(x);
+        true
+    }
+
     /// The point sensitivities of the last Jacobian, taken out of the problem (see
     /// [`ModeTracker::take_point_sensitivities`]); `geometry` is the geometry of its unknowns.
     pub(crate) fn take_point_sensitivities(

@@ -40,6 +40,9 @@ pub(crate) struct ModeTracker {
     offset: [f64; 3],
     accepted_x: Vec<f64>,
     has_sensitivities: bool,
+    /// Set by `warm` until the next evaluation: the accepted state is that of `accepted_x`
+    /// with its sensitivities, and the first `accept` there has nothing to do.
+    warm: bool,
     trial_kinematics: Option<Kinematics>,
     h: f64,
     /// The row and cause of the last failed evaluation, for the error that names it.
@@ -93,6 +96,7 @@ impl ModeTracker {
             offset,
             accepted_x: vec![0.0; parameters],
             has_sensitivities: false,
+            warm: false,
             trial_kinematics: None,
             h: nominal.h,
             last_failure: None,
@@ -107,6 +111,7 @@ impl ModeTracker {
         x: &[f64],
         joints: &[Joints],
     ) -> Result<(), EvaluationFailed> {
+        self.warm = false;
         let n = self.accepted_x.len();
         let h = self.h;
         let (accepted_x, accepted_poses) = (&self.accepted_x, &self.accepted_poses);
@@ -180,6 +185,7 @@ impl ModeTracker {
         x: &[f64],
         joints: &[Joints],
     ) -> Result<(), EvaluationFailed> {
+        self.warm = false;
         let Some(plate) = self.plate.as_mut() else {
             return Err(EvaluationFailed);
         };
@@ -244,6 +250,11 @@ impl ModeTracker {
         joints: &[Joints],
         selection: &ParameterSelection,
     ) -> Result<(), EvaluationFailed> {
+        if std::mem::take(&mut self.warm)
+            && bits_equal(&self.accepted_x, &x[..self.accepted_x.len()])
+        {
+            return Ok(());
+        }
         std::mem::swap(&mut self.accepted_poses, &mut self.trial_poses);
         self.trial_poses.copy_from_slice(&self.accepted_poses);
         std::mem::swap(&mut self.accepted_points, &mut self.trial_points);
@@ -323,6 +334,26 @@ impl ModeTracker {
         &self.sensitivities[i * n4..(i + 1) * n4]
     }
 
+    /// Starts the tracker at the unknowns `x` of the geometry it was built at, its start
+    /// poses being the solution there (their FKM) and `sensitivities` (rows x, y, z, theta of
+    /// n per row, as [`Self::sensitivity`]) their derivatives: the first evaluation and the
+    /// first sensitivities at `x` are then not computed again. Refused (false) on the plate's
+    /// path or with sensitivities of another size.
+    pub(crate) fn warm(&mut self, x: &[f64], sensitivities: Vec<f64>) -> bool {
+        let n = self.accepted_x.len();
+        if self.plate.is_some()
+            || x.len() != n
+            || sensitivities.len() != self.accepted_poses.len() * 4 * n
+        {
+            return false;
+        }
+        self.accepted_x.copy_from_slice(x);
+        self.sensitivities = sensitivities;
+        self.has_sensitivities = true;
+        self.warm = true;
+        true
+    }
+
     /// The sensitivities of the accepted iterate, taken out of the tracker (which needs them
     /// again only after another `accept`), with the poses they belong to; `geometry` is the
     /// extended vector of the accepted iterate. None on the plate's path, whose rows are the
@@ -361,6 +392,12 @@ pub(crate) struct PointSensitivities {
 }
 
 impl PointSensitivities {
+    /// Entry i's derivatives of the position and theta (rows x, y, z, theta).
+    pub(crate) fn state(&self, i: usize) -> &[f64] {
+        let n = self.columns;
+        &self.values[4 * n * i..4 * n * (i + 1)]
+    }
+
     /// Entry i's derivatives of the position (rows x, y, z of `columns` entries).
     pub(crate) fn position(&self, i: usize) -> &[f64] {
         let n = self.columns;
@@ -383,6 +420,11 @@ impl std::fmt::Debug for PointSensitivities {
             .field("columns", &self.columns)
             .finish_non_exhaustive()
     }
+}
+
+/// Whether `a` and `b` hold the same numbers, bit for bit.
+fn bits_equal(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 /// The reflector's offset from B'_0 when the tracker takes the paper's path: that of a
