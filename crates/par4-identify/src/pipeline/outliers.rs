@@ -566,6 +566,16 @@ impl Deletion<'_, '_> {
             }
         };
         let motions_transposed = MatRef::from_row_major_slice(motions, 3 * rows, n).transpose();
+        // The shot whose normalised offset is the median: a deletion moves the offsets a
+        // little, and this shot's stays near the median of the moved ones.
+        let median_row = {
+            let mut offsets: Vec<(u64, usize)> = fit
+                .iter()
+                .map(|&l| (whitened[l].norm_squared().to_bits(), l))
+                .collect();
+            let middle = offsets.len() / 2;
+            offsets.select_nth_unstable(middle).1.1
+        };
 
         // One task per block of deletions: their deleted geometries, the whitened motions of
         // every row at each of them (one product), the noise there from the offsets of the
@@ -611,13 +621,16 @@ impl Deletion<'_, '_> {
                     for &l in deletion.shots() {
                         deleted_shot[l] = true;
                     }
-                    let mut count = 0;
+                    let (mut count, mut hint) = (0, None);
                     for &l in &fit {
                         if !deleted_shot[l] {
                             let (w, m) = (whitened[l], &motions[3 * l..3 * l + 3]);
                             let square =
                                 Vector3::new(w[0] + m[0], w[1] + m[1], w[2] + m[2]).norm_squared();
                             moved[count] = square.to_bits();
+                            if l == median_row {
+                                hint = Some(count);
+                            }
                             count += 1;
                         }
                     }
@@ -627,7 +640,7 @@ impl Deletion<'_, '_> {
                     if count < MIN_TESTED_SHOTS {
                         continue;
                     }
-                    let scale = robust_scale_of_squares(&mut moved[..count]);
+                    let scale = robust_scale_of_squares(&mut moved[..count], hint);
                     // Its shots, in whitened coordinates: with t = L^-1 S~_k C J_D^T, the
                     // covariance L (I + c t F^-1 t^T) L^T (F the factor of I - J_D C J_D^T)
                     // and the offset L (L^-1 e + L^-1 S~_k dx).
@@ -638,6 +651,17 @@ impl Deletion<'_, '_> {
                         }
                         let m = motion(k);
                         let e = moved_offset(whitened[k], m, &deletion.step[..n]);
+                        if deletion.count == 1 {
+                            // One distance: V = I + a t t^T with a = c / (1 - J_D C J_D^T),
+                            // and e^T V^-1 e = (|e|^2 + a |e x t|^2) / (1 + a |t|^2).
+                            let t = Vector3::from(row_products(m, &deletion.spread[..n]));
+                            let f = deletion.factor.l()[(0, 0)];
+                            let a = leverage.residual_variance / (f * f);
+                            let quadratic = (e.norm_squared() + a * e.cross(&t).norm_squared())
+                                / (1.0 + a * t.norm_squared());
+                            judged.push((k, quadratic.sqrt() / scale));
+                            continue;
+                        }
                         let mut through = SMatrix::<f64, 3, MAX_DELETED_PAIRS>::zeros();
                         for (c, spread) in deletion.spread.chunks_exact(n.max(1)).enumerate() {
                             let column = row_products(m, spread);
@@ -975,14 +999,62 @@ fn robust_scale_in_place(offsets: &mut [f64]) -> f64 {
         .max(SCALE_FLOOR_MM)
 }
 
-/// [`robust_scale`] of offsets given by the bits of their squares, reordered in place: the
-/// bits of non-negative numbers sort as the numbers do, and faster.
-fn robust_scale_of_squares(square_bits: &mut [u64]) -> f64 {
-    let middle = square_bits.len() / 2;
-    let (_, median, _) = square_bits.select_nth_unstable(middle);
-    (f64::from_bits(*median) / CHI_SQUARE_3_MEDIAN)
+/// [`robust_scale`] of offsets given by the bits of their squares (the bits of
+/// non-negative numbers sort as the numbers do, and faster), `hint` the index of one that
+/// is likely near their median.
+fn robust_scale_of_squares(square_bits: &mut [u64], hint: Option<usize>) -> f64 {
+    let median = median_near(square_bits, hint);
+    (f64::from_bits(median) / CHI_SQUARE_3_MEDIAN)
         .sqrt()
         .max(SCALE_FLOOR_MM)
+}
+
+/// The element of rank len / 2 of `values` (reordered when the hint does not settle it).
+/// With `values[hint]` as pivot, one pass counts the values below and equal to it; when the
+/// median is the pivot or one of the few values next to it, one more pass finds it among
+/// those, and only otherwise does a full selection run.
+fn median_near(values: &mut [u64], hint: Option<usize>) -> u64 {
+    /// How far from the pivot, in rank, the second pass looks.
+    const NEAR: usize = 8;
+    let middle = values.len() / 2;
+    if let Some(pivot) = hint.and_then(|h| values.get(h).copied()) {
+        let (mut below, mut equal) = (0, 0);
+        for &v in values.iter() {
+            below += usize::from(v < pivot);
+            equal += usize::from(v == pivot);
+        }
+        if below <= middle && middle < below + equal {
+            return pivot;
+        }
+        // The k-th largest value below the pivot, or the k-th smallest above it, kept in a
+        // short sorted list (nearest to the pivot first).
+        let nearest = |k: usize, side: &dyn Fn(u64) -> bool, nearer: &dyn Fn(u64, u64) -> bool| {
+            let mut kept = [0_u64; NEAR];
+            let mut len = 0;
+            for &v in values.iter().filter(|&&v| side(v)) {
+                if len == k && !nearer(v, kept[k - 1]) {
+                    continue;
+                }
+                let mut at = len.min(k - 1);
+                if len < k {
+                    len += 1;
+                }
+                while at > 0 && nearer(v, kept[at - 1]) {
+                    kept[at] = kept[at - 1];
+                    at -= 1;
+                }
+                kept[at] = v;
+            }
+            kept[k - 1]
+        };
+        if middle < below && below - middle <= NEAR {
+            return nearest(below - middle, &|v| v < pivot, &|a, b| a > b);
+        }
+        if middle >= below + equal && middle - (below + equal) < NEAR {
+            return nearest(middle - (below + equal) + 1, &|v| v > pivot, &|a, b| a < b);
+        }
+    }
+    *values.select_nth_unstable(middle).1
 }
 
 /// Rows that the result does not fit whatever the test says: left out for a numerical
@@ -2220,6 +2292,47 @@ mod tests {
             println!("{selection:?}: statistics moved by at most {worst:.2e}");
             assert!(worst <= 1e-3, "{selection:?}: {worst}");
         }
+    }
+
+    /// The median found from a pivot is the one of a full selection, wherever the pivot is
+    /// and with ties.
+    #[test]
+    fn a_median_found_near_its_hint_is_the_median() {
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut settled_by_the_hint = 0;
+        for case in 0..2000 {
+            let len = 1 + (next() % 130) as usize;
+            // Few distinct values in some cases, so that ties occur.
+            let spread = if case % 3 == 0 { 7 } else { 1 << 40 };
+            let values: Vec<u64> = (0..len).map(|_| next() % spread).collect();
+            let mut sorted = values.clone();
+            sorted.sort_unstable();
+            let want = sorted[len / 2];
+            for hint in [
+                None,
+                Some((next() % len as u64) as usize),
+                values.iter().position(|&v| v == want),
+            ] {
+                let mut work = values.clone();
+                assert_eq!(
+                    median_near(&mut work, hint),
+                    want,
+                    "case {case}, hint {hint:?}"
+                );
+                let mut again = values.clone();
+                if hint.is_some() && median_near(&mut again, hint) == want && again == values {
+                    settled_by_the_hint += 1;
+                }
+            }
+        }
+        // (The hint settles a share of the cases without reordering the values.)
+        assert!(settled_by_the_hint > 1000, "{settled_by_the_hint}");
     }
 
     #[test]
