@@ -159,11 +159,14 @@ impl<'a> Leverage<'a> {
         if std.iter().any(|s| !s.is_finite()) || id.uncertainty.correlation.len() < n {
             return None;
         }
+        // Symmetric to the bit (from the upper triangle), so that its rows are its columns.
         let mut covariance = vec![0.0; n * n];
         for i in 0..n {
-            for j in 0..n {
+            for j in i..n {
                 let rho = *id.uncertainty.correlation[i].get(j)?;
-                covariance[i * n + j] = std[i] * std[j] * rho / (sigma * sigma);
+                let value = std[i] * std[j] * rho / (sigma * sigma);
+                covariance[i * n + j] = value;
+                covariance[j * n + i] = value;
             }
         }
         let solved = id
@@ -568,14 +571,19 @@ impl Deletion<'_, '_> {
         let motions_transposed = MatRef::from_row_major_slice(motions, 3 * rows, n).transpose();
         // The shot whose normalised offset is the median: a deletion moves the offsets a
         // little, and this shot's stays near the median of the moved ones.
-        let median_row = {
+        let median_position = {
             let mut offsets: Vec<(u64, usize)> = fit
                 .iter()
-                .map(|&l| (whitened[l].norm_squared().to_bits(), l))
+                .enumerate()
+                .map(|(p, &l)| (whitened[l].norm_squared().to_bits(), p))
                 .collect();
             let middle = offsets.len() / 2;
-            offsets.select_nth_unstable(middle).1.1
+            (!offsets.is_empty()).then(|| offsets.select_nth_unstable(middle).1.1)
         };
+        let mut fit_position = vec![None; rows];
+        for (p, &l) in fit.iter().enumerate() {
+            fit_position[l] = Some(p);
+        }
 
         // One task per block of deletions: their deleted geometries, the whitened motions of
         // every row at each of them (one product), the noise there from the offsets of the
@@ -607,7 +615,6 @@ impl Deletion<'_, '_> {
                     1.0,
                     Par::Seq,
                 );
-                let mut deleted_shot = vec![false; rows];
                 let mut moved = vec![0_u64; fit.len()];
                 let mut judged = Vec::new();
                 for (j, (deletion, motions)) in deletions
@@ -618,29 +625,30 @@ impl Deletion<'_, '_> {
                     let Some(deletion) = deletion.as_ref() else {
                         continue;
                     };
-                    for &l in deletion.shots() {
-                        deleted_shot[l] = true;
+                    for (to, &l) in moved.iter_mut().zip(&fit) {
+                        let (w, m) = (whitened[l], &motions[3 * l..3 * l + 3]);
+                        *to = Vector3::new(w[0] + m[0], w[1] + m[1], w[2] + m[2])
+                            .norm_squared()
+                            .to_bits();
                     }
-                    let (mut count, mut hint) = (0, None);
-                    for &l in &fit {
-                        if !deleted_shot[l] {
-                            let (w, m) = (whitened[l], &motions[3 * l..3 * l + 3]);
-                            let square =
-                                Vector3::new(w[0] + m[0], w[1] + m[1], w[2] + m[2]).norm_squared();
-                            moved[count] = square.to_bits();
-                            if l == median_row {
-                                hint = Some(count);
+                    // The deleted distances' shots out of the median: above every square.
+                    let mut hint = median_position;
+                    let mut count = fit.len();
+                    for &l in deletion.shots() {
+                        if let Some(p) = fit_position[l]
+                            && moved[p] != u64::MAX
+                        {
+                            moved[p] = u64::MAX;
+                            count -= 1;
+                            if hint == Some(p) {
+                                hint = None;
                             }
-                            count += 1;
                         }
-                    }
-                    for &l in deletion.shots() {
-                        deleted_shot[l] = false;
                     }
                     if count < MIN_TESTED_SHOTS {
                         continue;
                     }
-                    let scale = robust_scale_of_squares(&mut moved[..count], hint);
+                    let scale = robust_scale_of_squares(&mut moved, count / 2, hint);
                     // Its shots, in whitened coordinates: with t = L^-1 S~_k C J_D^T, the
                     // covariance L (I + c t F^-1 t^T) L^T (F the factor of I - J_D C J_D^T)
                     // and the offset L (L^-1 e + L^-1 S~_k dx).
@@ -733,13 +741,10 @@ fn deleted_fit(
     // solves to zero).
     let mut spread = vec![0.0; m * n];
     for (column, row_d) in spread.chunks_exact_mut(n.max(1)).zip(&rows_d) {
-        // C J_D^T a term at a time over the columns of C, each entry summed in the order of
-        // its own dot product: n independent sums instead of one chain of n^2 additions.
-        for (i, &x) in row_d[..n].iter().enumerate() {
-            for (to, c) in column
-                .iter_mut()
-                .zip(leverage.covariance[i..].iter().step_by(n))
-            {
+        // C J_D^T a row of C at a time (C is symmetric), each entry summed in the order of its
+        // own dot product: n independent sums instead of one chain of n^2 additions.
+        for (&x, c) in row_d[..n].iter().zip(leverage.covariance.chunks_exact(n)) {
+            for (to, c) in column.iter_mut().zip(c) {
                 *to += c * x;
             }
         }
@@ -1000,23 +1005,23 @@ fn robust_scale_in_place(offsets: &mut [f64]) -> f64 {
 }
 
 /// [`robust_scale`] of offsets given by the bits of their squares (the bits of
-/// non-negative numbers sort as the numbers do, and faster), `hint` the index of one that
-/// is likely near their median.
-fn robust_scale_of_squares(square_bits: &mut [u64], hint: Option<usize>) -> f64 {
-    let median = median_near(square_bits, hint);
+/// non-negative numbers sort as the numbers do, and faster), the median being of rank
+/// `middle` (entries above it may stand for offsets left out), `hint` the index of one that
+/// is likely near it.
+fn robust_scale_of_squares(square_bits: &mut [u64], middle: usize, hint: Option<usize>) -> f64 {
+    let median = element_of_rank(square_bits, middle, hint);
     (f64::from_bits(median) / CHI_SQUARE_3_MEDIAN)
         .sqrt()
         .max(SCALE_FLOOR_MM)
 }
 
-/// The element of rank len / 2 of `values` (reordered when the hint does not settle it).
+/// The element of rank `middle` of `values` (reordered when the hint does not settle it).
 /// With `values[hint]` as pivot, one pass counts the values below and equal to it; when the
-/// median is the pivot or one of the few values next to it, one more pass finds it among
+/// element is the pivot or one of the few values next to it, one more pass finds it among
 /// those, and only otherwise does a full selection run.
-fn median_near(values: &mut [u64], hint: Option<usize>) -> u64 {
+fn element_of_rank(values: &mut [u64], middle: usize, hint: Option<usize>) -> u64 {
     /// How far from the pivot, in rank, the second pass looks.
     const NEAR: usize = 8;
-    let middle = values.len() / 2;
     if let Some(pivot) = hint.and_then(|h| values.get(h).copied()) {
         let (mut below, mut equal) = (0, 0);
         for &v in values.iter() {
@@ -2321,18 +2326,42 @@ mod tests {
             ] {
                 let mut work = values.clone();
                 assert_eq!(
-                    median_near(&mut work, hint),
+                    element_of_rank(&mut work, len / 2, hint),
                     want,
                     "case {case}, hint {hint:?}"
                 );
                 let mut again = values.clone();
-                if hint.is_some() && median_near(&mut again, hint) == want && again == values {
+                if hint.is_some()
+                    && element_of_rank(&mut again, len / 2, hint) == want
+                    && again == values
+                {
                     settled_by_the_hint += 1;
                 }
             }
         }
         // (The hint settles a share of the cases without reordering the values.)
         assert!(settled_by_the_hint > 1000, "{settled_by_the_hint}");
+        // Entries above every value stand for values left out: the element of rank
+        // remaining / 2 is the median of the others.
+        for case in 0..500 {
+            let len = 10 + (next() % 120) as usize;
+            let mut values: Vec<u64> = (0..len).map(|_| next() % (1 << 40)).collect();
+            let removed = 1 + (next() % 4) as usize;
+            for _ in 0..removed {
+                let at = (next() % len as u64) as usize;
+                values[at] = u64::MAX;
+            }
+            let kept: Vec<u64> = values.iter().copied().filter(|&v| v != u64::MAX).collect();
+            let mut sorted = kept.clone();
+            sorted.sort_unstable();
+            let want = sorted[kept.len() / 2];
+            let hint = values.iter().position(|&v| v != u64::MAX);
+            assert_eq!(
+                element_of_rank(&mut values, kept.len() / 2, hint),
+                want,
+                "case {case}"
+            );
+        }
     }
 
     #[test]
