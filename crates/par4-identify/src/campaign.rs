@@ -174,6 +174,11 @@ impl SubCampaign {
     }
 }
 
+/// Whether `a` and `b` hold the same numbers, bit for bit.
+pub(crate) fn bits_equal(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 /// The Euclidean distance between two points (mm).
 pub(crate) fn point_distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()

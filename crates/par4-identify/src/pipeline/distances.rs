@@ -7,6 +7,8 @@ use faer::Mat;
 use par4_model::{Geometry, ModelError, Pose};
 
 use super::inverse::fit_inverse;
+use super::options::OutlierHandling;
+use super::registration::register_solution;
 use super::result::{Before, Identification, InverseStage, NAN_POSE, Solution};
 use super::{IdentifyOptions, Start, identify_positions};
 use crate::analysis::{
@@ -290,35 +292,47 @@ impl<'a> Engine<'a> {
                 // After a robust fit the analysis sees the solver's corrected linearisation:
                 // rows and residuals weighted by the IRLS weights rho'(s) at the solution,
                 // while the noise is estimated from the uncorrected one, so first.
-                let (identifiability, uncertainty) = if options.solver.loss.is_squared() {
-                    let (problem, jacobian) = (&*problem, workspace.jacobian());
-                    analyse_solution_propagated(
-                        jacobian,
-                        &residuals,
-                        || problem.point_noise_from_jacobian(jacobian),
-                        &selection.columns(),
-                        &geometry,
-                        rcond,
-                    )
-                } else {
-                    let noise = problem.point_noise_from_jacobian(workspace.jacobian());
-                    let mut jacobian = workspace.jacobian_mut();
-                    let mut weighted_residuals = residuals.clone();
-                    correct_linearisation(
-                        &options.solver.loss,
-                        1,
-                        &mut weighted_residuals,
-                        jacobian.as_mut(),
-                    );
-                    analyse_solution_propagated(
-                        jacobian.as_ref(),
-                        &weighted_residuals,
-                        move || noise,
-                        &selection.columns(),
-                        &geometry,
-                        rcond,
-                    )
+                let problem_ref = &*problem;
+                let analyse = || {
+                    if options.solver.loss.is_squared() {
+                        let (problem, jacobian) = (problem_ref, workspace.jacobian());
+                        analyse_solution_propagated(
+                            jacobian,
+                            &residuals,
+                            || problem.point_noise_from_jacobian(jacobian),
+                            &selection.columns(),
+                            &geometry,
+                            rcond,
+                        )
+                    } else {
+                        let problem = problem_ref;
+                        let noise = problem.point_noise_from_jacobian(workspace.jacobian());
+                        let mut jacobian = workspace.jacobian_mut();
+                        let mut weighted_residuals = residuals.clone();
+                        correct_linearisation(
+                            &options.solver.loss,
+                            1,
+                            &mut weighted_residuals,
+                            jacobian.as_mut(),
+                        );
+                        analyse_solution_propagated(
+                            jacobian.as_ref(),
+                            &weighted_residuals,
+                            move || noise,
+                            &selection.columns(),
+                            &geometry,
+                            rcond,
+                        )
+                    }
                 };
+                // The outlier test's registration of the solution, on the core the analysis
+                // leaves idle.
+                let register = || {
+                    (options.outliers.handling != OutlierHandling::Keep)
+                        .then(|| register_solution(problem_ref.poses(), campaign.points()))
+                        .flatten()
+                };
+                let ((identifiability, uncertainty), registered) = rayon::join(analyse, register);
                 let point_sensitivities = problem.take_point_sensitivities(&geometry);
                 let solution = Solution {
                     geometry,
@@ -328,6 +342,7 @@ impl<'a> Engine<'a> {
                     report: result.report,
                     poses: problem.poses().to_vec(),
                     point_sensitivities,
+                    registered,
                 };
                 (solution, problem.measured().to_vec())
             }
@@ -371,6 +386,7 @@ impl<'a> Engine<'a> {
                     report: result.report,
                     poses: problem.poses().to_vec(),
                     point_sensitivities: None,
+                    registered: None,
                 };
                 (solution, problem.measured_distances())
             }
@@ -782,6 +798,9 @@ fn partly_assembled(
     result.poses = poses;
     if let Some(sensitivities) = result.point_sensitivities.as_mut() {
         sensitivities.renumber(&used);
+    }
+    if let Some(registered) = result.registered.as_mut() {
+        registered.renumber(&used);
     }
     result.pairs = sub.kept_pairs.iter().map(|&p| pairs[p]).collect();
     result.inverse_stage = Some(stage);

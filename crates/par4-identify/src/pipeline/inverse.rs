@@ -186,6 +186,7 @@ fn identify_ikm_in_pool(
         report: inverse.report.clone(),
         poses,
         point_sensitivities: None,
+        registered: None,
     };
     let dropped_pairs = pairs.len() - kept.len();
     let mut identification =

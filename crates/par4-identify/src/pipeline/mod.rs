@@ -14,6 +14,9 @@
 //!   by cross-validation, an F-test and held-out validation data;
 //! - [`point_noise`]: standard deviations propagated from the points' noise, right for any
 //!   pair set;
+//! - [`outliers`]: the per-shot outlier test and the loop that leaves bad shots out;
+//! - [`registration`]: the rigid registration and robust noise estimate the test measures
+//!   offsets with, which the distance solve makes of its solution alongside its analysis;
 //! - [`result`]: what they return.
 //!
 //! [`identify`] dispatches on the formulation, once, for the command line and the simulation
@@ -27,6 +30,7 @@ mod outliers;
 mod point_noise;
 mod positions;
 mod predict;
+mod registration;
 mod result;
 
 pub use distances::identify_distances;

@@ -50,33 +50,17 @@ use super::distances::resolve_distances;
 use super::inverse::identify_ikm;
 use super::options::{Formulation, IdentifyOptions, OutlierHandling};
 use super::positions::identify_positions;
+use super::registration::{
+    CHI_SQUARE_3_MEDIAN, MIN_TESTED_SHOTS, Registered, SCALE_FLOOR_MM, register_fit, robust_scale,
+};
 use super::result::{
     Before, ExcludedRow, Exclusion, Identified, NAN_POSE, Outlier, OutlierAction, PositionDetails,
     ResidualStats, ShotTest,
 };
-use crate::campaign::{SubCampaign, point_distance};
+use crate::campaign::{SubCampaign, bits_equal, point_distance};
 use crate::error::FlaggedShot;
 use crate::problem::tracking::PointSensitivities;
-use crate::{
-    Campaign, IdentifyError, Loss, ParameterSelection, RigidTransform, Stage, register_points,
-};
-
-/// The median of chi-square with 3 degrees of freedom: the median squared offset of clean
-/// shots is this many times the per-coordinate noise variance.
-const CHI_SQUARE_3_MEDIAN: f64 = 2.365_973_884_375_338;
-
-/// Shots whose offset is above this many robust standard deviations do not take part in the
-/// registration that the offsets are measured after (P(chi-square(3) > 16) = 1.1e-3 on clean
-/// shots, which lose nothing by it: the registration of the others is as good).
-const REGISTRATION_CUTOFF: f64 = 4.0;
-
-/// Rounds of the registration without the far shots; each round can only move the frame
-/// closer to the bulk, and two already settle the 40 % of bad shots of the cap test.
-const REGISTRATION_ROUNDS: usize = 4;
-
-/// The noise estimate never falls below this (mm): on noise-free data the offsets are
-/// rounding, and a statistic of rounding divided by rounding would fail shots at random.
-const SCALE_FLOOR_MM: f64 = 1e-4;
+use crate::{Campaign, IdentifyError, Loss, ParameterSelection, RigidTransform, Stage};
 
 /// The re-solves inside the exclusion loop stop at this ftol and xtol (or the job's, when
 /// looser), and the loop's last result is then solved again to the job's tolerances. From the
@@ -85,9 +69,6 @@ const SCALE_FLOOR_MM: f64 = 1e-4;
 /// stops after two iterations instead of four or five, within about 1e-3 standard
 /// deviations of its optimum, which the statistics of the next round do not feel.
 const INTERMEDIATE_TOLERANCE: f64 = 1e-4;
-
-/// Fewer shots than this are not tested: the median of a handful is no noise estimate.
-const MIN_TESTED_SHOTS: usize = 8;
 
 /// A shot in at most this many distances is also judged with its distances deleted from the
 /// fit (see [`Deletion`]): with the paper's consecutive pairs every shot is in one. A shot in
@@ -793,11 +774,6 @@ impl DeletedFit {
     }
 }
 
-/// Whether `a` and `b` hold the same numbers, bit for bit.
-fn bits_equal(a: &[f64], b: &[f64]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
-}
-
 /// x, y, z and theta of a pose.
 fn pose_values(pose: &Pose) -> [f64; 4] {
     [pose.x, pose.y, pose.z, pose.theta]
@@ -886,6 +862,19 @@ fn evidence(
     in_fit: &[bool],
     leverage: Option<&Leverage<'_>>,
 ) -> Option<Evidence> {
+    evidence_registered(points, poses, reflector, in_fit, leverage, None)
+}
+
+/// [`evidence`], taking the registration from `registered` when it is that of the same rows
+/// and model points ([`register_solution`]).
+fn evidence_registered(
+    points: &[[f64; 3]],
+    poses: &[Pose],
+    reflector: Option<(&ParallelogramKinematics, &[Joints])>,
+    in_fit: &[bool],
+    leverage: Option<&Leverage<'_>>,
+    registered: Option<&Registered>,
+) -> Option<Evidence> {
     let model = model_points(poses, reflector);
     // A row whose measured point cannot be evaluated is not judged.
     let mut poses = poses.to_vec();
@@ -903,25 +892,9 @@ fn evidence(
     }
     let offset =
         |transform: &RigidTransform, k: usize| point_distance(transform.apply(model[k]), points[k]);
-    let mut inliers = fit.clone();
-    let mut round = 0;
-    let (transform, scale_mm) = loop {
-        let from: Vec<[f64; 3]> = inliers.iter().map(|&k| model[k]).collect();
-        let to: Vec<[f64; 3]> = inliers.iter().map(|&k| points[k]).collect();
-        let transform = register_points(&from, &to).ok()?.transform;
-        let offsets: Vec<f64> = fit.iter().map(|&k| offset(&transform, k)).collect();
-        let scale = robust_scale(&offsets);
-        let next: Vec<usize> = fit
-            .iter()
-            .zip(&offsets)
-            .filter(|&(_, &d)| d <= REGISTRATION_CUTOFF * scale)
-            .map(|(&k, _)| k)
-            .collect();
-        round += 1;
-        if round == REGISTRATION_ROUNDS || next == inliers || 2 * next.len() < fit.len() {
-            break (transform, scale);
-        }
-        inliers = next;
+    let (transform, scale_mm, inliers) = match registered.and_then(|r| r.of(&fit, &model)) {
+        Some(found) => found,
+        None => register_fit(&model, points, &fit)?,
     };
     let offset_mm: Vec<f64> = (0..poses.len())
         .map(|k| {
@@ -986,22 +959,6 @@ fn evidence(
         offset_mm,
         scale_mm,
     })
-}
-
-/// The per-coordinate noise of 3-D offsets, from their median square (robust to up to half
-/// of them being gross), at least [`SCALE_FLOOR_MM`].
-fn robust_scale(offsets: &[f64]) -> f64 {
-    let mut values = offsets.to_vec();
-    robust_scale_in_place(&mut values)
-}
-
-/// [`robust_scale`] reordering `offsets` in place (no allocation).
-fn robust_scale_in_place(offsets: &mut [f64]) -> f64 {
-    let middle = offsets.len() / 2;
-    let (_, median, _) = offsets.select_nth_unstable_by(middle, |a, b| a.abs().total_cmp(&b.abs()));
-    (*median * *median / CHI_SQUARE_3_MEDIAN)
-        .sqrt()
-        .max(SCALE_FLOOR_MM)
 }
 
 /// [`robust_scale`] of offsets given by the bits of their squares (the bits of
@@ -1137,12 +1094,13 @@ pub(crate) fn test_shots(
         // readmission and the record below need them.
         let judged = judged_poses(campaign, current, &left_out, &last_poses);
         let reflector = reflector_model(current);
-        let Some(ev) = evidence(
+        let Some(ev) = evidence_registered(
             campaign.points(),
             &judged,
             reflector.as_ref().map(|m| (m, campaign.joints())),
             &in_fit,
             leverage.as_ref(),
+            current.identification.registered.as_ref(),
         ) else {
             break;
         };
@@ -1619,6 +1577,9 @@ fn lift(
     if let Some(sensitivities) = id.point_sensitivities.as_mut() {
         sensitivities.renumber(kept);
     }
+    if let Some(registered) = id.registered.as_mut() {
+        registered.renumber(kept);
+    }
     for pair in &mut id.pairs {
         *pair = (kept[pair.0], kept[pair.1]);
     }
@@ -1656,7 +1617,9 @@ fn lift(
 
 #[cfg(test)]
 mod tests {
+    use super::super::registration::robust_scale_in_place;
     use super::*;
+    use crate::register_points;
     use nalgebra::DMatrix;
 
     /// What the row-by-row form of [`Leverage::spreads`] finds: per row the covariance of its

@@ -130,6 +130,7 @@ fn identify_positions_in_pool(
         report: result.report,
         poses,
         point_sensitivities: None,
+        registered: None,
     };
     let identification = Identification::new(
         &before,

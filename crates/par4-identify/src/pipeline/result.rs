@@ -5,6 +5,7 @@
 use par4_model::{Geometry, Joints, ModelError, Pose};
 use rayon::prelude::*;
 
+use super::registration::Registered;
 use crate::analysis::{Identifiability, Uncertainty};
 use crate::problem::tracking::PointSensitivities;
 use crate::solver::{LmReport, Termination};
@@ -170,6 +171,8 @@ pub struct Identification {
     /// formulation on the paper's path): the outlier test takes them instead of computing
     /// them again.
     pub(crate) point_sensitivities: Option<PointSensitivities>,
+    /// The outlier test's registration of `poses`, when the solve made it.
+    pub(crate) registered: Option<Registered>,
 }
 
 /// What was done with a shot that failed the outlier test.
@@ -222,6 +225,7 @@ pub(crate) struct Solution {
     pub(crate) report: LmReport,
     pub(crate) poses: Vec<Pose>,
     pub(crate) point_sensitivities: Option<PointSensitivities>,
+    pub(crate) registered: Option<Registered>,
 }
 
 /// The state at the nominal geometry that an identification starts from.
@@ -257,6 +261,7 @@ impl Identification {
             report: solution.report,
             poses: solution.poses,
             point_sensitivities: solution.point_sensitivities,
+            registered: solution.registered,
             restart: None,
             inverse_stage: None,
             excluded: Vec::new(),

@@ -8,6 +8,7 @@ use super::parallelogram::PlateTracking;
 
 use rayon::prelude::*;
 
+use crate::campaign::bits_equal;
 use crate::solver::EvaluationFailed;
 use crate::{ParameterSelection, RowFailure};
 
@@ -420,11 +421,6 @@ impl std::fmt::Debug for PointSensitivities {
             .field("columns", &self.columns)
             .finish_non_exhaustive()
     }
-}
-
-/// Whether `a` and `b` hold the same numbers, bit for bit.
-fn bits_equal(a: &[f64], b: &[f64]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 /// The reflector's offset from B'_0 when the tracker takes the paper's path: that of a
