@@ -866,7 +866,7 @@ fn evidence(
 }
 
 /// [`evidence`], taking the registration from `registered` when it is that of the same rows
-/// and model points ([`register_solution`]).
+/// and model points (`registration::register_solution`).
 fn evidence_registered(
     points: &[[f64; 3]],
     poses: &[Pose],
