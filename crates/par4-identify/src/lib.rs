@@ -97,6 +97,8 @@ mod pipeline;
 mod problem;
 mod selection;
 mod solver;
+#[cfg(test)]
+mod test_support;
 
 pub use analysis::{
     ColumnInfo, DEFAULT_RANK_RCOND, Identifiability, NullCombination, Uncertainty,

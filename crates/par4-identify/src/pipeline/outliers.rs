@@ -156,15 +156,7 @@ impl<'a> Leverage<'a> {
             .filter(|s| {
                 s.columns == n && bits_equal(&s.geometry, &id.geometry.to_extended_vector())
             })
-            .map(|s| {
-                let mut entry = vec![None; joints.len()];
-                for (i, &row) in s.rows.iter().enumerate() {
-                    if let Some(to) = entry.get_mut(row) {
-                        *to = Some(i);
-                    }
-                }
-                (s, entry)
-            });
+            .map(|s| (s, s.entries(joints.len())));
         Some(Self {
             solved,
             model: id.geometry.kinematics(),
@@ -1539,12 +1531,7 @@ fn kept_sensitivities(current: &Identified, kept: &[usize]) -> Option<Vec<f64>> 
     if !bits_equal(&solved.geometry, &id.geometry.to_extended_vector()) {
         return None;
     }
-    let mut entry = vec![None; id.poses.len()];
-    for (i, &row) in solved.rows.iter().enumerate() {
-        if let Some(to) = entry.get_mut(row) {
-            *to = Some(i);
-        }
-    }
+    let entry = solved.entries(id.poses.len());
     let mut out = Vec::with_capacity(kept.len() * 4 * solved.columns);
     for &k in kept {
         let i = (*entry.get(k)?)?;
@@ -2266,13 +2253,7 @@ mod tests {
     /// and with ties.
     #[test]
     fn a_median_found_near_its_hint_is_the_median() {
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = crate::test_support::xorshift(0x9e37_79b9_7f4a_7c15);
         let mut settled_by_the_hint = 0;
         for case in 0..2000 {
             let len = 1 + (next() % 130) as usize;

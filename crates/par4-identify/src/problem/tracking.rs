@@ -405,6 +405,17 @@ impl PointSensitivities {
         &self.values[4 * n * i..4 * n * i + 3 * n]
     }
 
+    /// For each of `rows` campaign rows, its entry here, if it has one.
+    pub(crate) fn entries(&self, rows: usize) -> Vec<Option<usize>> {
+        let mut entry = vec![None; rows];
+        for (i, &row) in self.rows.iter().enumerate() {
+            if let Some(to) = entry.get_mut(row) {
+                *to = Some(i);
+            }
+        }
+        entry
+    }
+
     /// Entry j moves to row `rows[j]`: a solve over a part of the campaign brought back to
     /// the campaign's row numbers.
     pub(crate) fn renumber(&mut self, rows: &[usize]) {
@@ -527,13 +538,8 @@ mod tests {
 
     #[test]
     fn predicted_motion_is_the_column_sum_of_the_first_four_rows() {
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut bits = crate::test_support::xorshift(0x2545_f491_4f6c_dd1d);
+        let mut next = || (bits() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
         // Four rows (the paper's path) and seven (the plate path's state rows), several widths.
         for (n, rows) in [(1, 4), (22, 4), (24, 7), (46, 7)] {
             let sensitivity: Vec<f64> = (0..rows * n).map(|_| 50.0 * next()).collect();
